@@ -1,0 +1,15 @@
+"""Errors that the command line reports as one line (exit code 2), never as a traceback."""
+
+from __future__ import annotations
+
+
+class FmocapError(Exception):
+    """Base class: a problem with the user's input, explained in one line."""
+
+
+class ModelFileError(FmocapError):
+    """A body-model file is missing, unreadable, or has missing or mis-shaped keys."""
+
+
+class UnsafePickleError(FmocapError):
+    """A pickle names a global that the restricted unpickler does not admit."""
