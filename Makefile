@@ -1,0 +1,25 @@
+# `make demo` and `make test` do all set-up: they create (or refresh, when pyproject.toml changes)
+# the virtual environment .venv and install the project with its dev extra, then run.
+PYTHON ?= python3
+VENV := .venv
+STAMP := $(VENV)/.installed-stamp
+
+.PHONY: demo test bench clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/python -m pip install -q --upgrade pip
+	$(VENV)/bin/python -m pip install -q -e '.[dev]'
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/fmocap demo --out demo_output
+
+test: $(STAMP)
+	$(VENV)/bin/python -m pytest
+
+bench: $(STAMP)
+	$(VENV)/bin/python experiments/bench_body_model.py
+
+clean:
+	rm -rf demo_output .pytest_cache
