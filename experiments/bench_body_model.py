@@ -8,8 +8,13 @@ Both sides load the same random-valued file of the full official shapes (10475 v
 directions, 486 pose directions, 1-4 skinning joints per vertex like the official files) and get the
 same random parameters. smplx runs `SMPLX.forward` (use_pca=False) under `torch.no_grad()`;
 fmocap_jax runs `jax.jit(jax.vmap(smplx_forward | smplx_joints, in_axes=(None, 0)))`. Compile time
-is reported apart from run time. Each figure is the median of several timed rounds, the rounds
-alternating between implementations so that background load hits both alike.
+is reported apart from run time.
+
+smplx runs in a worker process of its own that holds nothing but torch and smplx: in a process that
+has also built large numpy/JAX arrays, torch's CPU forward was seen to run up to ten times slower,
+which would flatter us. The two processes take turns, round by round (each waits while the other
+runs), so that background load on this shared machine hits both alike; each figure is the median
+over rounds.
 
 Goals (issue 2): full forward >= 1.5x smplx at batch 1 and >= 2.5x at batch 64; joints-only
 >= 20x and >= 50x smplx's full forward.
@@ -18,6 +23,7 @@ Goals (issue 2): full forward >= 1.5x smplx at batch 1 and >= 2.5x at batch 64; 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
 import subprocess
@@ -26,93 +32,109 @@ import tempfile
 import time
 from pathlib import Path
 
-import jax
-import jax.numpy as jnp
 import numpy as np
-import torch
-
-import smplx
-
-from fmocap_jax import SmplxParams, load_smplx, smplx_forward, smplx_joints
 
 REPO = Path(__file__).resolve().parents[1]
-
+BATCHES = (1, 64)
 GOALS = {("full", 1): 1.5, ("full", 64): 2.5, ("joints", 1): 20.0, ("joints", 64): 50.0}
+FIELDS = {"global_orient": (3,), "body_pose": (21, 3), "jaw_pose": (3,), "leye_pose": (3,), "reye_pose": (3,),
+          "left_hand_pose": (15, 3), "right_hand_pose": (15, 3), "betas": (10,), "expression": (10,)}
 
 
-def random_params(rng: np.random.Generator, batch: int) -> SmplxParams:
-    r = lambda *shape, scale=0.4: rng.normal(0.0, scale, (batch, *shape)).astype(np.float32)  # noqa: E731
-    return SmplxParams(r(3), r(21, 3), r(3), r(3), r(3), r(15, 3), r(15, 3), r(10, scale=1.0), r(10, scale=1.0))
+def random_params(batch: int, seed: int = 0) -> dict[str, np.ndarray]:
+    """The same random parameters in both processes, as {SmplxParams field: (batch, ...) float32}."""
+    rng = np.random.default_rng(seed + batch)
+    return {name: rng.normal(0.0, 1.0 if name in ("betas", "expression") else 0.4, (batch, *shape)).astype(np.float32)
+            for name, shape in FIELDS.items()}
 
 
-def torch_kwargs(params: SmplxParams) -> dict[str, torch.Tensor]:
-    batch = params.betas.shape[0]
-    return {name: torch.tensor(np.asarray(value).reshape(batch, -1)) for name, value in params._asdict().items()}
+def time_calls(fn, calls: int) -> float:
+    """Seconds per call over `calls` calls (the caller makes `fn` block until its result is ready)."""
+    start = time.perf_counter()
+    for _ in range(calls):
+        fn()
+    return (time.perf_counter() - start) / calls
 
 
-def time_call(fn, rounds: int, calls: int) -> list[float]:
-    """Seconds per call, one figure per round."""
-    out = []
-    for _ in range(rounds):
-        start = time.perf_counter()
-        for _ in range(calls):
-            result = fn()
-        jax.block_until_ready(result)
-        out.append((time.perf_counter() - start) / calls)
-    return out
+def calls_for(batch: int) -> int:
+    return 40 if batch == 1 else 4
+
+
+def smplx_worker(model_path: str) -> None:
+    """Serve timing requests for smplx: read a batch size per line, answer seconds per call."""
+    import smplx
+    import torch
+
+    torch.set_num_threads(2)
+    model = smplx.SMPLX(model_path=model_path, ext="npz", use_pca=False, num_betas=10, num_expression_coeffs=10)
+    inputs = {b: {k: torch.from_numpy(v.reshape(b, -1)) for k, v in random_params(b).items()} for b in BATCHES}
+
+    def run(batch: int) -> None:
+        with torch.no_grad():
+            model(**inputs[batch])
+
+    for b in BATCHES:
+        run(b)
+    print(json.dumps({"torch": torch.__version__, "threads": torch.get_num_threads(),
+                      "smplx": getattr(smplx, "__version__", "0.1.28")}), flush=True)
+    for line in sys.stdin:
+        batch = int(line)
+        print(json.dumps(time_calls(lambda: run(batch), calls_for(batch))), flush=True)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--rounds", type=int, default=7)
+    parser.add_argument("--worker", metavar="MODEL_PATH", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    torch.set_num_threads(2)
+    if args.worker:
+        smplx_worker(args.worker)
+        return
+
+    import jax
+    import jax.numpy as jnp
+
+    from fmocap_jax import SmplxParams, load_smplx, smplx_forward, smplx_joints
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "random_full_smplx.npz"
-        # In a subprocess: numpy's BLAS threads, left spinning in this process by building the
-        # file, would otherwise slow torch down tenfold.
         subprocess.run([sys.executable, "-c", "import sys; from tests.helpers import write_random_smplx; "
                         "write_random_smplx(sys.argv[1], seed=0)", str(path)], cwd=REPO, check=True)
-        reference = smplx.SMPLX(model_path=str(path), ext="npz", use_pca=False, num_betas=10,
-                                num_expression_coeffs=10)
+        worker = subprocess.Popen([sys.executable, __file__, "--worker", str(path)], stdin=subprocess.PIPE,
+                                  stdout=subprocess.PIPE, text=True)
+        versions = json.loads(worker.stdout.readline())
         model = load_smplx(path)
 
-    print(f"jax {jax.__version__} ({jax.devices()[0].platform}), torch {torch.__version__} "
-          f"({torch.get_num_threads()} threads), smplx {smplx.__version__ if hasattr(smplx, '__version__') else '0.1.28'}, "
-          f"{os.cpu_count()} CPUs")
-    rng = np.random.default_rng(0)
+    def ask_smplx(batch: int) -> float:
+        worker.stdin.write(f"{batch}\n")
+        worker.stdin.flush()
+        return json.loads(worker.stdout.readline())
+
+    print(f"jax {jax.__version__} ({jax.devices()[0].platform}), torch {versions['torch']} "
+          f"({versions['threads']} threads), smplx {versions['smplx']}, {os.cpu_count()} CPUs, "
+          f"{args.rounds} rounds")
     rows = []
-    for batch in (1, 64):
-        params = random_params(rng, batch)
-        jparams = jax.tree.map(jnp.asarray, params)
-        kwargs = torch_kwargs(params)
-        calls = 40 if batch == 1 else 4
-        fns = {}
-        compile_s = {}
+    for batch in BATCHES:
+        params = SmplxParams(**{k: jnp.asarray(v) for k, v in random_params(batch).items()})
+        fns, compile_s = {}, {}
         for name, fn in (("full", smplx_forward), ("joints", smplx_joints)):
             batched = jax.jit(jax.vmap(fn, in_axes=(None, 0)))
             start = time.perf_counter()
-            jax.block_until_ready(batched(model, jparams))
+            jax.block_until_ready(batched(model, params))
             compile_s[name] = time.perf_counter() - start
-            fns[name] = lambda b=batched: b(model, jparams)
-
-        def run_smplx():
-            with torch.no_grad():
-                return reference(**kwargs).vertices
-
-        run_smplx()
+            fns[name] = lambda b=batched: jax.block_until_ready(b(model, params))
         times = {"smplx": [], "full": [], "joints": []}
-        for _ in range(args.rounds):  # alternate, so that load from elsewhere hits all alike
-            for name, fn, n in (("smplx", run_smplx, calls), ("full", fns["full"], calls),
-                                ("joints", fns["joints"], calls * 10)):
-                time.sleep(0.1)  # let the other library's worker threads go idle first
-                times[name] += time_call(fn, 1, n)
+        for _ in range(args.rounds):
+            times["smplx"].append(ask_smplx(batch))
+            for name, repeat in (("full", 1), ("joints", 10)):
+                time.sleep(0.05)
+                times[name].append(time_calls(fns[name], calls_for(batch) * repeat))
         med = {k: statistics.median(v) for k, v in times.items()}
         for name in ("full", "joints"):
-            ratio = med["smplx"] / med[name]
-            rows.append((name, batch, batch / med["smplx"], batch / med[name], ratio,
+            rows.append((name, batch, batch / med["smplx"], batch / med[name], med["smplx"] / med[name],
                          GOALS[(name, batch)], compile_s[name]))
+    worker.stdin.close()
+    worker.wait()
 
     print(f"\n{'path':<8}{'batch':>6}{'smplx bodies/s':>16}{'ours bodies/s':>15}{'ratio':>8}"
           f"{'goal':>7}{'compile s':>11}")
