@@ -85,6 +85,8 @@ def smplx_worker(model_path: str) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--rounds", type=int, default=7)
+    parser.add_argument("--async-dispatch", action="store_true",
+                        help="keep JAX's asynchronous CPU dispatch (the default outside this script)")
     parser.add_argument("--worker", metavar="MODEL_PATH", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
@@ -93,6 +95,11 @@ def main() -> None:
 
     import jax
     import jax.numpy as jnp
+
+    # Synchronous dispatch runs each computation on the calling thread. On this 2-core machine the
+    # hand-over to JAX's worker thread costs ~100-150 us per call, which dominates batch-1 calls;
+    # this is what README's "Speed" section recommends for CPU use. Must be set before first use.
+    jax.config.update("jax_cpu_enable_async_dispatch", args.async_dispatch)
 
     from fmocap_jax import SmplxParams, load_smplx, smplx_forward, smplx_joints
 
@@ -112,7 +119,7 @@ def main() -> None:
 
     print(f"jax {jax.__version__} ({jax.devices()[0].platform}), torch {versions['torch']} "
           f"({versions['threads']} threads), smplx {versions['smplx']}, {os.cpu_count()} CPUs, "
-          f"{args.rounds} rounds")
+          f"{args.rounds} rounds, {'asynchronous' if args.async_dispatch else 'synchronous'} CPU dispatch")
     rows = []
     for batch in BATCHES:
         params = SmplxParams(**{k: jnp.asarray(v) for k, v in random_params(batch).items()})

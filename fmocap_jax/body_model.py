@@ -239,7 +239,7 @@ def load_smplx(
     from .smplx_io import read_smplx_file
 
     if path is None:
-        from .synthetic_model import default_model_path
+        from .synthetic import default_model_path
 
         path = default_model_path()
         print(f"fmocap_jax: no SMPL-X model given, using the embedded synthetic model ({path})",
@@ -277,7 +277,7 @@ def blend_shapes(coeffs: Float[Array, "S"], shapedirs: Float[Array, "S N 3"]) ->
 
 def pose_features(rotmats: Float[Array, "55 3 3"]) -> Float[Array, "486"]:
     """(R_j - I) for the 54 non-root joints, flattened: the input of the pose correctives."""
-    return (rotmats[1:] - jnp.eye(3, dtype=rotmats.dtype)).reshape(-1)
+    return (rotmats[1:] - jnp.eye(3, dtype=rotmats.dtype)[None]).reshape(-1)
 
 
 def pose_correctives(features: Float[Array, "486"], posedirs: Float[Array, "486 N 3"]) -> Float[Array, "N 3"]:
