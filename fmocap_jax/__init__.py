@@ -19,5 +19,5 @@ from .rotation import axis_angle_to_matrix as axis_angle_to_matrix
 from .rotation import matrix_to_axis_angle as matrix_to_axis_angle
 from .rotation import matrix_to_rot6d as matrix_to_rot6d
 from .rotation import rot6d_to_matrix as rot6d_to_matrix
-from .synthetic_model import default_model_path as default_model_path
-from .synthetic_model import write_synthetic_smplx as write_synthetic_smplx
+from .synthetic import default_model_path as default_model_path
+from .synthetic import write_synthetic_smplx as write_synthetic_smplx

@@ -121,7 +121,9 @@ class SmplxParams(NamedTuple):
 
 
 class SmplxOutput(NamedTuple):
-    """Everything the forward pass computes, for probing in notebooks and losses."""
+    """What the forward pass computes, for probing in notebooks and losses. (The shaped rest mesh
+    is left out on purpose: returning it stops XLA fusing it away and costs ~10% at batch 1;
+    `model.v_template + blend_shapes(shape_coefficients(params), model.shapedirs)` gives it.)"""
 
     vertices: Float[Array, "V 3"]
     joints: Float[Array, "127 3"]
@@ -130,7 +132,6 @@ class SmplxOutput(NamedTuple):
     """Global (world) rotation of each joint's frame."""
     rest_joints: Float[Array, "55 3"]
     """Joints of the shaped body in the rest pose."""
-    v_shaped: Float[Array, "V 3"]
 
 
 # ----------------------------------------------------------------------------------------------
@@ -410,7 +411,7 @@ def smplx_forward(model: SmplxModel, params: SmplxParams) -> SmplxOutput:
         vertices[np.asarray(skeleton.VERTEX_JOINT_IDS)],
         face_landmarks(model, vertices[model.lmk_vertex_ids]),
     ])
-    return SmplxOutput(vertices, all_joints, transforms[:, :, :3], joints, v_shaped)
+    return SmplxOutput(vertices, all_joints, transforms[:, :, :3], joints)
 
 
 @jax.jit

@@ -10,7 +10,7 @@ from .errors import FmocapError
 
 
 def _make_model(args: argparse.Namespace) -> None:
-    from .synthetic_model import write_synthetic_smplx
+    from .synthetic import write_synthetic_smplx
 
     path = write_synthetic_smplx(args.out, seed=args.seed)
     print(f"wrote the embedded synthetic SMPL-X model (seed {args.seed}) to {path}")

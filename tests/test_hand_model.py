@@ -113,7 +113,7 @@ def random_model_with_correctives():
 @pytest.fixture(scope="module")
 def embedded_model():
     from fmocap_jax.body_model import load_smplx
-    from fmocap_jax.synthetic_model import default_model_path
+    from fmocap_jax.synthetic import default_model_path
 
     return load_smplx(default_model_path())
 
