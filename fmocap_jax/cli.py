@@ -43,6 +43,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    import jax
+
+    # The command owns its process: run computations on the calling thread, which on small CPU
+    # machines saves 0.1 ms of thread hand-over per call (see README, "Speed").
+    jax.config.update("jax_cpu_enable_async_dispatch", False)
     try:
         args.func(args)
     except (FmocapError, OSError) as err:  # bad input or an unwritable output: one line

@@ -44,6 +44,16 @@ def reference_output(model: smplx.SMPLX, params: SmplxParams):
     return out.vertices.numpy(), out.joints.numpy()
 
 
+def assert_matches_reference(ours, ref: smplx.SMPLX, params: SmplxParams, atol: float, joints_only_atol: float):
+    """Our batched forward equals smplx's to `atol` (m); our joints-only path equals our forward."""
+    out = forward_batch(ours, params)
+    ref_vertices, ref_joints = reference_output(ref, params)
+    np.testing.assert_allclose(out.vertices, ref_vertices, atol=atol, rtol=0)
+    np.testing.assert_allclose(out.joints, ref_joints, atol=atol, rtol=0)
+    np.testing.assert_allclose(joints_batch(ours, params), out.joints, atol=joints_only_atol, rtol=0)
+    return out
+
+
 @pytest.fixture(scope="module")
 def full_files(tmp_path_factory):
     """Random-valued files of the full official shapes: .npz, and .pkl with a sparse J_regressor."""
@@ -61,14 +71,9 @@ def test_parity_full_size_float32(full_files, ext, flat_hand_mean):
     ours = load_smplx(path, flat_hand_mean=flat_hand_mean)
     ref = smplx.SMPLX(model_path=str(path), ext=ext, use_pca=False, flat_hand_mean=flat_hand_mean,
                       num_betas=10, num_expression_coeffs=10)
-    params = random_params(seed=1)
-    out = forward_batch(ours, params)
-    ref_vertices, ref_joints = reference_output(ref, params)
+    out = assert_matches_reference(ours, ref, random_params(seed=1), atol=1e-5, joints_only_atol=2e-6)
     assert out.vertices.shape == (BATCH, 10475, 3) and out.joints.shape == (BATCH, NUM_OUTPUT_JOINTS, 3)
     assert out.vertices.dtype == jnp.float32
-    np.testing.assert_allclose(out.vertices, ref_vertices, atol=1e-5, rtol=0)
-    np.testing.assert_allclose(out.joints, ref_joints, atol=1e-5, rtol=0)
-    np.testing.assert_allclose(joints_batch(ours, params), out.joints, atol=2e-6, rtol=0)
 
 
 def test_parity_full_size_float64(full_files):
@@ -77,23 +82,14 @@ def test_parity_full_size_float64(full_files):
     ref = smplx.SMPLX(model_path=str(path), ext="npz", use_pca=False, num_betas=10,
                       num_expression_coeffs=10, dtype=torch.float64)
     params = random_params(seed=2, dtype=np.float64, scale=1.0)
-    out = forward_batch(ours, params)
-    ref_vertices, ref_joints = reference_output(ref, params)
-    np.testing.assert_allclose(out.vertices, ref_vertices, atol=1e-6, rtol=0)
-    np.testing.assert_allclose(out.joints, ref_joints, atol=1e-6, rtol=0)
-    np.testing.assert_allclose(joints_batch(ours, params), out.joints, atol=1e-12, rtol=0)
+    assert_matches_reference(ours, ref, params, atol=1e-6, joints_only_atol=1e-12)
 
 
 def test_parity_embedded_model(embedded_model_path):
     ours = load_smplx(embedded_model_path)
     ref = smplx.SMPLX(model_path=str(embedded_model_path), ext="npz", use_pca=False, num_betas=10,
                       num_expression_coeffs=10)
-    params = random_params(seed=5)
-    out = forward_batch(ours, params)
-    ref_vertices, ref_joints = reference_output(ref, params)
-    np.testing.assert_allclose(out.vertices, ref_vertices, atol=1e-5, rtol=0)
-    np.testing.assert_allclose(out.joints, ref_joints, atol=1e-5, rtol=0)
-    np.testing.assert_allclose(joints_batch(ours, params), out.joints, atol=2e-6, rtol=0)
+    assert_matches_reference(ours, ref, random_params(seed=5), atol=1e-5, joints_only_atol=2e-6)
 
 
 def test_pca_hands_match_smplx(full_files):
