@@ -38,7 +38,10 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from . import skeleton
+from .errors import ModelFileError
 from .rotation import axis_angle_to_matrix
+from .smplx_io import read_smplx_file, split_shapedirs
+from .synthetic import default_model_path
 
 _HIGHEST = jax.lax.Precision.HIGHEST
 _MAX_SPARSE_SKIN_JOINTS = 8  # use the gathered (sparse) skinning when no vertex has more non-zeros
@@ -138,13 +141,17 @@ class SmplxOutput(NamedTuple):
 # Construction
 
 
-def _sparse_skinning(weights: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
-    """Each vertex's non-zero joints (padded with zero weights); `False` when too many for that."""
+def _skinning_layout(weights: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+    """(joint ids (V, K), their weights (V, K), sparse?) for a (V, J) weight matrix.
+
+    Sparse: each vertex's K = max non-zeros joints, padded with zero weights. Dense, when some
+    vertex has more than `_MAX_SPARSE_SKIN_JOINTS` non-zeros: all J joints in order.
+    """
     nnz = int((weights != 0).sum(axis=1).max())
     if nnz > _MAX_SPARSE_SKIN_JOINTS:
-        return np.empty(0), np.empty(0), False
+        return np.broadcast_to(np.arange(weights.shape[1]), weights.shape), weights, False
     order = np.argsort(weights == 0, axis=1, kind="stable")[:, :nnz]  # non-zeros first
-    return order.astype(np.int32), np.take_along_axis(weights, order, axis=1), True
+    return order, np.take_along_axis(weights, order, axis=1), True
 
 
 def build_smplx_model(
@@ -165,8 +172,6 @@ def build_smplx_model(
         from the file's mean hand.
       dtype: floating dtype of the model arrays.
     """
-    from .smplx_io import split_shapedirs
-
     f64 = lambda k: np.asarray(arrays[k], np.float64)  # noqa: E731
     v_template = f64("v_template")
     num_verts = v_template.shape[0]
@@ -180,15 +185,10 @@ def build_smplx_model(
     lmk_vertex_ids = faces[np.asarray(arrays["lmk_faces_idx"], np.int64)]
     keypoint_ids = np.concatenate([np.asarray(skeleton.VERTEX_JOINT_IDS), lmk_vertex_ids.reshape(-1)])
     if keypoint_ids.max() >= num_verts:
-        from .errors import ModelFileError
-
         raise ModelFileError(
             f"the model has {num_verts} vertices, but the SMPL-X vertex joints need ids up to "
             f"{max(skeleton.VERTEX_JOINT_IDS)}")
-    skin_joints, skin_weights, sparse = _sparse_skinning(weights)
-    if not sparse:  # the dense layout: every joint, in order
-        skin_joints = np.broadcast_to(np.arange(skeleton.NUM_JOINTS), weights.shape)
-        skin_weights = weights
+    skin_joints, skin_weights, sparse = _skinning_layout(weights)
 
     cast = lambda a: jnp.asarray(a, dtype)  # noqa: E731
     ints = lambda a: jnp.asarray(a, jnp.int32)  # noqa: E731
@@ -237,11 +237,7 @@ def load_smplx(
     says so). Raises `ModelFileError` (one line, naming the file and key) for a bad file and
     `UnsafePickleError` for a pickle that names anything but array types.
     """
-    from .smplx_io import read_smplx_file
-
     if path is None:
-        from .synthetic import default_model_path
-
         path = default_model_path()
         print(f"fmocap_jax: no SMPL-X model given, using the embedded synthetic model ({path})",
               file=sys.stderr)
