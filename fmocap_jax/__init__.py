@@ -12,15 +12,6 @@ from .body_model import hand_pose_from_pca as hand_pose_from_pca
 from .body_model import load_smplx as load_smplx
 from .body_model import smplx_forward as smplx_forward
 from .body_model import smplx_joints as smplx_joints
-from .errors import FmocapError as FmocapError
-from .errors import ModelFileError as ModelFileError
-from .errors import UnsafePickleError as UnsafePickleError
-from .rotation import axis_angle_to_matrix as axis_angle_to_matrix
-from .rotation import matrix_to_axis_angle as matrix_to_axis_angle
-from .rotation import matrix_to_rot6d as matrix_to_rot6d
-from .rotation import rot6d_to_matrix as rot6d_to_matrix
-from .synthetic import default_model_path as default_model_path
-from .synthetic import write_synthetic_smplx as write_synthetic_smplx
 from .camera import CropInfo as CropInfo
 from .camera import body_camera_to_image as body_camera_to_image
 from .camera import crop_to_image as crop_to_image
@@ -29,6 +20,9 @@ from .camera import image_to_crop as image_to_crop
 from .camera import project_body_weak_perspective as project_body_weak_perspective
 from .camera import project_hand_weak_perspective as project_hand_weak_perspective
 from .camera import weak_perspective_to_translation as weak_perspective_to_translation
+from .errors import FmocapError as FmocapError
+from .errors import ModelFileError as ModelFileError
+from .errors import UnsafePickleError as UnsafePickleError
 from .hand_model import HandModel as HandModel
 from .hand_model import HandOutput as HandOutput
 from .hand_model import HandParams as HandParams
@@ -42,3 +36,9 @@ from .hand_model import mirror_hand_params as mirror_hand_params
 from .mesh_export import write_mesh as write_mesh
 from .render import render_mesh as render_mesh
 from .render import render_views as render_views
+from .rotation import axis_angle_to_matrix as axis_angle_to_matrix
+from .rotation import matrix_to_axis_angle as matrix_to_axis_angle
+from .rotation import matrix_to_rot6d as matrix_to_rot6d
+from .rotation import rot6d_to_matrix as rot6d_to_matrix
+from .synthetic import default_model_path as default_model_path
+from .synthetic import write_synthetic_smplx as write_synthetic_smplx
