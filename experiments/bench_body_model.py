@@ -82,26 +82,34 @@ def smplx_worker(model_path: str) -> None:
         print(json.dumps(time_calls(lambda: run(batch), calls_for(batch))), flush=True)
 
 
+def start_jax(cores: int | None, async_dispatch: bool):
+    """Import JAX configured for this benchmark; both settings only take effect before JAX starts.
+
+    Synchronous dispatch runs each computation on the calling thread: on this 2-core machine the
+    hand-over to JAX's worker thread costs ~100-150 us per call, which dominates batch-1 calls (README,
+    "Speed", recommends it for CPU use). `cores` pins this process; XLA sizes its thread pool from it.
+    """
+    if cores:
+        os.sched_setaffinity(0, set(sorted(os.sched_getaffinity(0))[:cores]))
+    import jax
+
+    jax.config.update("jax_cpu_enable_async_dispatch", async_dispatch)
+    return jax
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--rounds", type=int, default=7)
     parser.add_argument("--async-dispatch", action="store_true",
                         help="keep JAX's asynchronous CPU dispatch (the default outside this script)")
+    parser.add_argument("--jax-cores", type=int, default=None,
+                        help="pin the JAX process to this many cores (smplx keeps all); XLA sizes its "
+                             "thread pool from the affinity, so this must happen before JAX starts")
     parser.add_argument("--worker", metavar="MODEL_PATH", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
         smplx_worker(args.worker)
         return
-
-    import jax
-    import jax.numpy as jnp
-
-    # Synchronous dispatch runs each computation on the calling thread. On this 2-core machine the
-    # hand-over to JAX's worker thread costs ~100-150 us per call, which dominates batch-1 calls;
-    # this is what README's "Speed" section recommends for CPU use. Must be set before first use.
-    jax.config.update("jax_cpu_enable_async_dispatch", args.async_dispatch)
-
-    from fmocap_jax import SmplxParams, load_smplx, smplx_forward, smplx_joints
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "random_full_smplx.npz"
@@ -110,6 +118,11 @@ def main() -> None:
         worker = subprocess.Popen([sys.executable, __file__, "--worker", str(path)], stdin=subprocess.PIPE,
                                   stdout=subprocess.PIPE, text=True)
         versions = json.loads(worker.stdout.readline())
+        jax = start_jax(args.jax_cores, args.async_dispatch)
+        import jax.numpy as jnp
+
+        from fmocap_jax import SmplxParams, load_smplx, smplx_forward, smplx_joints
+
         model = load_smplx(path)
 
     def ask_smplx(batch: int) -> float:
@@ -119,7 +132,8 @@ def main() -> None:
 
     print(f"jax {jax.__version__} ({jax.devices()[0].platform}), torch {versions['torch']} "
           f"({versions['threads']} threads), smplx {versions['smplx']}, {os.cpu_count()} CPUs, "
-          f"{args.rounds} rounds, {'asynchronous' if args.async_dispatch else 'synchronous'} CPU dispatch")
+          f"{args.rounds} rounds, {'asynchronous' if args.async_dispatch else 'synchronous'} CPU dispatch, "
+          f"JAX on {len(os.sched_getaffinity(0))} core(s)")
     rows = []
     for batch in BATCHES:
         params = SmplxParams(**{k: jnp.asarray(v) for k, v in random_params(batch).items()})
