@@ -13,3 +13,7 @@ class ModelFileError(FmocapError):
 
 class UnsafePickleError(FmocapError):
     """A pickle names a global that the restricted unpickler does not admit."""
+
+
+class CheckpointError(FmocapError):
+    """A PyTorch checkpoint file is missing, unreadable, truncated, corrupt, or in an unknown format."""
