@@ -1,8 +1,8 @@
-"""fmocap_jax.resnet against a torch ResNet-50 written here with torchvision's module names.
+"""fmocap_jax.resnet against a torch ResNet-50 with torchvision's module names.
 
-torchvision is not installed, so `TorchResNet50` re-creates torchvision's `resnet50` trunk (v1.5
-Bottleneck, stride on the 3x3 conv) with the same attribute names, hence the same `state_dict()`
-keys. Its weights are random and its BN running statistics randomised (so BN matters), then
+torchvision is not installed, so `torch_reference.ResNet50Trunk` re-creates torchvision's `resnet50`
+trunk (v1.5 Bottleneck, stride on the 3x3 conv) with the same attribute names, hence the same
+`state_dict()` keys. Its weights are random and its BN running statistics randomised (so BN matters), then
 converted with `resnet50_params_from_state_dict`.
 
 Tolerances (float32 on both sides): compared as `max|ours - torch| <= tol * max|torch|` per output,
@@ -20,7 +20,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import torch
-from torch import nn
+
+from torch_reference import ResNet50Trunk, numpy_state_dict, randomise
 
 from fmocap_jax.errors import CheckpointError, FmocapError
 from fmocap_jax.resnet import (
@@ -39,86 +40,15 @@ TOL = 1e-4
 TRAIN_TOL = 5e-4  # batch statistics over few pixels (layer4: 3 x 2 x 2) amplify rounding
 
 
-class Bottleneck(nn.Module):
-    expansion = 4
-
-    def __init__(self, inplanes, planes, stride=1, downsample=None):
-        super().__init__()
-        self.conv1 = nn.Conv2d(inplanes, planes, 1, bias=False)
-        self.bn1 = nn.BatchNorm2d(planes)
-        self.conv2 = nn.Conv2d(planes, planes, 3, stride=stride, padding=1, bias=False)
-        self.bn2 = nn.BatchNorm2d(planes)
-        self.conv3 = nn.Conv2d(planes, planes * 4, 1, bias=False)
-        self.bn3 = nn.BatchNorm2d(planes * 4)
-        self.relu = nn.ReLU(inplace=True)
-        self.downsample = downsample
-
-    def forward(self, x):
-        idt = x if self.downsample is None else self.downsample(x)
-        out = self.relu(self.bn1(self.conv1(x)))
-        out = self.relu(self.bn2(self.conv2(out)))
-        return self.relu(self.bn3(self.conv3(out)) + idt)
-
-
-class TorchResNet50(nn.Module):
-    """torchvision's resnet50 without avgpool/fc; forward returns the NCHW trunk map."""
-
-    def __init__(self):
-        super().__init__()
-        self.inplanes = 64
-        self.conv1 = nn.Conv2d(3, 64, 7, stride=2, padding=3, bias=False)
-        self.bn1 = nn.BatchNorm2d(64)
-        self.relu = nn.ReLU(inplace=True)
-        self.maxpool = nn.MaxPool2d(3, stride=2, padding=1)
-        self.layer1 = self._make_layer(64, 3)
-        self.layer2 = self._make_layer(128, 4, 2)
-        self.layer3 = self._make_layer(256, 6, 2)
-        self.layer4 = self._make_layer(512, 3, 2)
-
-    def _make_layer(self, planes, blocks, stride=1):
-        down = None
-        if stride != 1 or self.inplanes != planes * 4:
-            down = nn.Sequential(
-                nn.Conv2d(self.inplanes, planes * 4, 1, stride=stride, bias=False),
-                nn.BatchNorm2d(planes * 4),
-            )
-        layers = [Bottleneck(self.inplanes, planes, stride, down)]
-        self.inplanes = planes * 4
-        layers += [Bottleneck(self.inplanes, planes) for _ in range(1, blocks)]
-        return nn.Sequential(*layers)
-
-    def forward(self, x):
-        x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
-        return self.layer4(self.layer3(self.layer2(self.layer1(x))))
-
-
-def _randomise(model: nn.Module, seed: int) -> None:
-    """Random conv weights (fan-in scaled) and random BN affine + running stats."""
-    g = torch.Generator().manual_seed(seed)
-    with torch.no_grad():
-        for m in model.modules():
-            if isinstance(m, nn.Conv2d):
-                fan_in = m.weight[0].numel()
-                m.weight.copy_(torch.randn(m.weight.shape, generator=g) * (2.0 / fan_in) ** 0.5)
-            elif isinstance(m, nn.BatchNorm2d):
-                c = m.num_features
-                m.weight.copy_(0.5 + torch.rand(c, generator=g))
-                m.bias.copy_(0.2 * torch.randn(c, generator=g))
-                m.running_mean.copy_(0.2 * torch.randn(c, generator=g))
-                m.running_var.copy_(0.5 + torch.rand(c, generator=g))
-
-
 @pytest.fixture(scope="module")
 def torch_model():
     torch.manual_seed(0)
-    m = TorchResNet50()
-    _randomise(m, 0)
-    return m.eval()
+    return randomise(ResNet50Trunk(), 0)
 
 
 @pytest.fixture(scope="module")
 def state_dict(torch_model):
-    return {k: v.detach().numpy().copy() for k, v in torch_model.state_dict().items()}
+    return numpy_state_dict(torch_model)
 
 
 @pytest.fixture(scope="module")
@@ -205,7 +135,7 @@ def test_odd_size_maxpool_padding(torch_model, params):
 
 
 def test_training_bn_matches_torch_train(state_dict, params):
-    model = TorchResNet50()
+    model = ResNet50Trunk()
     model.load_state_dict({k: torch.from_numpy(v) for k, v in state_dict.items()})
     model.train()
     images = _images(3, 64, seed=4)
