@@ -23,6 +23,19 @@ def _demo(args: argparse.Namespace) -> None:
         print(f"wrote {path}")
 
 
+def _convert_checkpoint(args: argparse.Namespace) -> None:
+    from .regressors import load_frankmocap_body, load_frankmocap_hand, save_regressor
+
+    if args.out.suffix != ".npz":
+        raise FmocapError(f"--out must name a .npz file, got {args.out}")
+    load = load_frankmocap_hand if args.kind == "hand" else load_frankmocap_body
+    net = load(args.checkpoint, args.mean_params)
+    save_regressor(args.out, net)
+    print(f"wrote the {args.kind} regressor converted from {args.checkpoint} to {args.out}")
+    if args.kind == "body" and net.unexpected_keys:
+        print(f"ignored {len(net.unexpected_keys)} unexpected checkpoint key(s): {', '.join(net.unexpected_keys)}")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fmocap", description="FrankMocap in JAX: whole-body SMPL-X motion capture.")
@@ -38,6 +51,17 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--smplx-model", type=Path, default=None,
                       help="an SMPL-X .npz/.pkl file (default: the embedded synthetic model)")
     demo.set_defaults(func=_demo)
+
+    convert = sub.add_parser("convert-checkpoint",
+                             help="convert FrankMocap's released hand or body network to our .npz")
+    convert.add_argument("kind", choices=("hand", "body"), help="which network the checkpoint holds")
+    convert.add_argument("checkpoint", type=Path,
+                         help="pose_shape_best.pth (hand) or the SPIN-style body .pt (weights under 'model')")
+    convert.add_argument("--mean-params", type=Path, default=None,
+                         help="mean_mano_params.pkl (hand, required) or smpl_mean_params.npz (body, used "
+                              "when the checkpoint lacks the init_* buffers)")
+    convert.add_argument("--out", type=Path, required=True, help="output .npz path")
+    convert.set_defaults(func=_convert_checkpoint)
     return parser
 
 

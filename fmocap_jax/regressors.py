@@ -478,12 +478,12 @@ def load_frankmocap_hand(
         return _load_npz(path, "hand")
     if mean_params_path is None:
         raise CheckpointError(f"{path}: loading a FrankMocap hand checkpoint needs mean_mano_params.pkl")
-    from .safe_pickle import safe_load_pickle
+    from .safe_pickle import MALFORMED_PICKLE_ERRORS, safe_load_pickle
 
     try:
         mean = safe_load_pickle(mean_params_path)
-    except OSError as e:
-        raise CheckpointError(f"{mean_params_path}: cannot read mean params ({e})") from None
+    except (OSError, *MALFORMED_PICKLE_ERRORS) as e:
+        raise CheckpointError(f"{mean_params_path}: cannot read mean params ({type(e).__name__}: {e})") from None
     if not isinstance(mean, Mapping) or "mean_pose" not in mean:
         raise CheckpointError(f"{mean_params_path}: expected a dict with key 'mean_pose'")
     return hand_regressor_from_state_dict(_torch_state_dict(path), np.asarray(mean["mean_pose"]))
