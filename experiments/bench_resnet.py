@@ -1,46 +1,56 @@
 """Images per second: fmocap_jax's ResNet-50 trunk + global pool vs an equivalent torch CPU model.
 
-Command:   .venv/bin/python experiments/bench_resnet.py [--rounds 3] [--reps 3]
-Hardware:  the project's 2-core x86-64 CPU machine (no GPU); torch limited to 2 threads.
-Runtime:   about 2.5 minutes (compiling 6 variants, then timing 224x224 at batch 1 and 8).
+Command:   .venv/bin/python experiments/bench_resnet.py [--rounds 3] [--reps 2]
+               [--variants 'unfolded,xla-conv (old)'] [--xla-flags '--xla_cpu_use_onednn=true']
+               [--sync-dispatch]
+Hardware:  the project's 2-core x86-64 CPU machine (Xeon with AVX-512/AMX, no GPU); torch limited
+           to 2 threads.
+Runtime:   about 2.5 minutes with all 5 variants (about 1 minute with two).
 
 torch side: torchvision's resnet50 trunk re-created with the same module names (torchvision is not
 installed), random weights and BN stats, `eval()` under `torch.inference_mode()`, NCHW, followed by
-`AvgPool2d(7)`. It runs in a worker process of its own (holding nothing but torch): torch's CPU
-speed was seen to suffer in processes that also run XLA. The two processes take turns, round by
-round, so background load hits both alike; each figure is the median (and, apart, the best) over
-rounds of the mean of `reps` calls. The load average is printed: on the shared machine other jobs
-slow torch's OpenMP far more than XLA (torch batch 1 was seen anywhere from 70 ms to 2.5 s per
-call under load ~3), so ratios are only meaningful when the load before and after is low.
+`AvgPool2d(7)`. It runs in a worker process of its own (`_timing.Worker`, holding nothing but
+torch): torch's CPU speed was seen to suffer in processes that also run XLA. The two processes take
+turns, round by round, so background load hits both alike; each figure is the median (and, apart,
+the minimum) over rounds of the mean of `reps` calls. The load average is printed: on the shared
+machine other jobs slow torch's OpenMP far more than XLA (torch batch 1 was seen anywhere from 70 ms
+to 2.5 s per call under load ~3), so ratios are only meaningful when the load is low.
 
 JAX variants, all `jax.jit(jax.vmap(resnet50_features, in_axes=(None, 0)))` on NHWC float32 input
 with the same weights (converted with `resnet50_params_from_state_dict`):
-  unfolded    BN applied from running stats (scale/shift after every conv)
-  folded      `fold_batch_norm` (conv + bias)
-  folded-bf16 folded, params and image in bfloat16 (accuracy printed; used only if it holds)
-each with `jax_cpu_enable_async_dispatch` on (default) and off. Compile time is reported apart.
+  unfolded          the library as is: BN from running stats, 1x1 convs as matmuls (dot_general)
+  folded            `fold_batch_norm` (conv + bias)
+  folded-bf16       folded, params and image in bfloat16 (accuracy printed)
+  xla-conv (old)    every conv through `lax.conv_general_dilated` (the library before the change)
+  im2col all convs  also the 3x3s and the 7x7 stem as one matmul on a patch matrix
+`--xla-flags` appends to XLA_FLAGS and `--sync-dispatch` sets `jax_cpu_enable_async_dispatch=False`,
+both before JAX starts (they have no effect later). Compile time is reported apart.
 
-Result (2-core machine, load average ~2.8 from other jobs throughout, --rounds 4 --reps 2), best
-round: torch 67 ms/img at batch 1, 563 ms per batch of 8; unfolded 103 ms (0.65x) and 725 ms
-(0.78x); folded 110 / 778 ms (0.61x / 0.72x); bf16 slower still (137 / 904 ms) and only 5e-3
-accurate. Medians under that load favour JAX 3-5x only because torch degrades badly under load.
-What helped: nothing measurable yet. Folding BN gives no gain (XLA already fuses the per-channel
-scale/shift into the conv's output fusion), the sync-dispatch flag is within noise, and bf16 has no
-fast path on this CPU. Goals (>= 1.0x at batch 1, >= 1.2x at batch 8) are NOT met.
+Results (2-core machine, load average 1.5-2.5 from other jobs, --rounds 3 --reps 2; median / min):
+  default flags     torch 140 / 91 ms (batch 1), 704 / 575 ms (batch 8);
+                    unfolded 125 / 115 ms, 677 / 613 ms; xla-conv (old) 173 / 125 ms, 931 / 902 ms.
+  Writing the 1x1 convs as matmuls is the one thing that helped: 1.2-1.4x over XLA's conv path in
+  every run (batch 8 ~900 -> ~650 ms), taking JAX from 0.6-0.8x torch to ~0.8-1.3x (noisy).
+  No measurable effect (same numerics to the last bit, timings within noise):
+  --xla_cpu_use_onednn=true, --xla_cpu_use_xnnpack=true,
+  --xla_cpu_experimental_xnn_graph_fusion_mode=XNN_GRAPH_FUSION_MODE_GREEDY,
+  --xla_cpu_experimental_onednn_custom_call=true, --sync-dispatch. Folding BN: no gain (XLA fuses
+  the scale/shift into the conv/dot output). bf16: slower (no fast path used) and 5e-3 accurate.
+  im2col for the 3x3s/stem: slower at batch 1, no better at batch 8, compiles 2-3x longer.
+Goals (>= 1.0x at batch 1, >= 1.2x at batch 8): batch 1 met in the medians at moderate load, batch 8
+at ~1.0-1.1x, i.e. NOT reliably met.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import statistics
-import subprocess
 import sys
-import tempfile
 import time
 
 import numpy as np
+
+from _timing import Worker, add_jax_args, print_tables, serve, start_jax, time_calls
 
 BATCHES = (1, 8)
 SIZE = 224
@@ -49,73 +59,28 @@ SIZE = 224
 # --- torch side (the worker imports only this part's dependencies) --------------------------------
 
 
+REPO = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+
+
 def _torch_model():
+    """The tests' torchvision-named ResNet-50 trunk (random weights and BN statistics) + AvgPool2d(7)."""
     import torch
-    from torch import nn
 
-    class Bottleneck(nn.Module):
-        def __init__(self, inplanes, planes, stride=1, downsample=None):
-            super().__init__()
-            self.conv1 = nn.Conv2d(inplanes, planes, 1, bias=False)
-            self.bn1 = nn.BatchNorm2d(planes)
-            self.conv2 = nn.Conv2d(planes, planes, 3, stride=stride, padding=1, bias=False)
-            self.bn2 = nn.BatchNorm2d(planes)
-            self.conv3 = nn.Conv2d(planes, planes * 4, 1, bias=False)
-            self.bn3 = nn.BatchNorm2d(planes * 4)
-            self.relu = nn.ReLU(inplace=True)
-            self.downsample = downsample
-
-        def forward(self, x):
-            idt = x if self.downsample is None else self.downsample(x)
-            out = self.relu(self.bn1(self.conv1(x)))
-            out = self.relu(self.bn2(self.conv2(out)))
-            return self.relu(self.bn3(self.conv3(out)) + idt)
-
-    class ResNet50(nn.Module):
-        def __init__(self):
-            super().__init__()
-            self.inplanes = 64
-            self.conv1 = nn.Conv2d(3, 64, 7, stride=2, padding=3, bias=False)
-            self.bn1 = nn.BatchNorm2d(64)
-            self.relu = nn.ReLU(inplace=True)
-            self.maxpool = nn.MaxPool2d(3, stride=2, padding=1)
-            self.layer1 = self._make(64, 3)
-            self.layer2 = self._make(128, 4, 2)
-            self.layer3 = self._make(256, 6, 2)
-            self.layer4 = self._make(512, 3, 2)
-            self.avgpool = nn.AvgPool2d(7)
-
-        def _make(self, planes, n, stride=1):
-            down = None
-            if stride != 1 or self.inplanes != planes * 4:
-                down = nn.Sequential(
-                    nn.Conv2d(self.inplanes, planes * 4, 1, stride=stride, bias=False),
-                    nn.BatchNorm2d(planes * 4),
-                )
-            layers = [Bottleneck(self.inplanes, planes, stride, down)]
-            self.inplanes = planes * 4
-            layers += [Bottleneck(self.inplanes, planes) for _ in range(1, n)]
-            return nn.Sequential(*layers)
-
-        def forward(self, x):
-            x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
-            x = self.layer4(self.layer3(self.layer2(self.layer1(x))))
-            return self.avgpool(x).flatten(1)
+    sys.path.insert(0, os.path.join(REPO, "tests"))
+    from torch_reference import ResNet50Trunk, randomise
 
     torch.manual_seed(0)
-    m = ResNet50()
-    g = torch.Generator().manual_seed(0)
-    with torch.no_grad():
-        for mod in m.modules():
-            if isinstance(mod, nn.Conv2d):
-                mod.weight.normal_(0.0, (2.0 / mod.weight[0].numel()) ** 0.5, generator=g)
-            elif isinstance(mod, nn.BatchNorm2d):
-                c = mod.num_features
-                mod.weight.copy_(0.5 + torch.rand(c, generator=g))
-                mod.bias.copy_(0.2 * torch.randn(c, generator=g))
-                mod.running_mean.copy_(0.2 * torch.randn(c, generator=g))
-                mod.running_var.copy_(0.5 + torch.rand(c, generator=g))
-    return m.eval()
+    trunk = randomise(ResNet50Trunk(), seed=0)
+
+    class Pooled(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.trunk = trunk
+
+        def forward(self, x):
+            return torch.nn.functional.avg_pool2d(self.trunk(x), 7).flatten(1)
+
+    return Pooled().eval()
 
 
 def _images(n: int) -> np.ndarray:
@@ -123,34 +88,54 @@ def _images(n: int) -> np.ndarray:
 
 
 def torch_worker() -> None:
-    """Line protocol on stdin/stdout: `<batch> <reps>` -> mean seconds per call (JSON)."""
+    """The torch side (see `_timing.serve`): key = batch size."""
     import torch
 
     torch.set_num_threads(2)
     model = _torch_model()
     inputs = {b: torch.from_numpy(_images(b).transpose(0, 3, 1, 2).copy()) for b in BATCHES}
-    with torch.inference_mode():
-        for b in BATCHES:  # warm-up
+
+    def call(b):
+        with torch.inference_mode():
             model(inputs[b])
-        print(json.dumps({"ready": True}), flush=True)
-        for line in sys.stdin:
-            b, reps = map(int, line.split())
-            t = time.perf_counter()
-            for _ in range(reps):
-                model(inputs[b])
-            print(json.dumps({"t": (time.perf_counter() - t) / reps}), flush=True)
+
+    serve({str(b): (lambda b=b: call(b)) for b in BATCHES}, {"torch": torch.__version__})
 
 
 # --- JAX side ---------------------------------------------------------------------------------------
 
 
+def _im2col_conv(orig):
+    """Every conv as one matmul on an (h*w, kh*kw*I) patch matrix (1x1 ones without the copy)."""
+    import jax
+    import jax.numpy as jnp
+
+    def conv(x, w, stride, pad):
+        kh, kw, c, o = w.shape
+        if kh == 1 and kw == 1 and pad == 0:
+            return orig(x, w, stride, pad)
+        h, wd, _ = x.shape
+        xp = jnp.pad(x, ((pad, pad), (pad, pad), (0, 0)))
+        ho, wo = (h + 2 * pad - kh) // stride + 1, (wd + 2 * pad - kw) // stride + 1
+        cols = [xp[i:i + stride * (ho - 1) + 1:stride, j:j + stride * (wo - 1) + 1:stride]
+                for i in range(kh) for j in range(kw)]
+        patches = jnp.concatenate(cols, axis=-1).reshape(ho * wo, kh * kw * c)
+        y = jax.lax.dot_general(patches, w.reshape(kh * kw * c, o).astype(x.dtype),
+                                (((1,), (0,)), ((), ())))
+        return y.reshape(ho, wo, o)
+
+    return conv
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--reps", type=int, default=3)
-    ap.add_argument("--torch-worker", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--reps", type=int, default=2)
+    ap.add_argument("--variants", default="",
+                    help="comma-separated subset of the JAX variants to run (default: all)")
+    add_jax_args(ap)
     args = ap.parse_args()
-    if args.torch_worker:
+    if args.torch_worker is not None:
         torch_worker()
         return
 
@@ -158,81 +143,70 @@ def main() -> None:
 
     torch.set_num_threads(2)
     model = _torch_model()
-    sd = {k: v.detach().numpy().copy() for k, v in model.state_dict().items()}
+    sd = {k: v.detach().numpy().copy() for k, v in model.trunk.state_dict().items()}
     with torch.inference_mode():
         ref = model(torch.from_numpy(_images(1).transpose(0, 3, 1, 2).copy())).numpy()
     del model
 
-    worker = subprocess.Popen(
-        [sys.executable, os.path.abspath(__file__), "--torch-worker"],
-        stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-    )
-    assert json.loads(worker.stdout.readline())["ready"]
-
-    def torch_time(b: int) -> float:
-        worker.stdin.write(f"{b} {args.reps}\n")
-        worker.stdin.flush()
-        return json.loads(worker.stdout.readline())["t"]
-
-    import jax
+    worker = Worker(__file__)
+    jax = start_jax(args.xla_flags, args.sync_dispatch)
     import jax.numpy as jnp
 
-    sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-    from fmocap_jax.resnet import fold_batch_norm, resnet50_features, resnet50_params_from_state_dict
+    sys.path.insert(0, REPO)
+    from fmocap_jax import resnet as R
 
-    params, _ = resnet50_params_from_state_dict(sd)
-    folded = fold_batch_norm(params)
+    params, _ = R.resnet50_params_from_state_dict(sd)
+    folded = R.fold_batch_norm(params)
     folded_bf16 = jax.tree.map(lambda a: a.astype(jnp.bfloat16), folded)
-    variants = {"unfolded": (params, jnp.float32), "folded": (folded, jnp.float32),
-                "folded-bf16": (folded_bf16, jnp.bfloat16)}
-    fn = jax.jit(jax.vmap(resnet50_features, in_axes=(None, 0)))
+    default_conv = R._conv
+    # name: (params, dtype, the `resnet._conv` in force while tracing)
+    variants = {"unfolded": (params, jnp.float32, default_conv),
+                "folded": (folded, jnp.float32, default_conv),
+                "folded-bf16": (folded_bf16, jnp.bfloat16, default_conv),
+                "xla-conv (old)": (params, jnp.float32, R._conv_xla),
+                "im2col all convs": (params, jnp.float32, _im2col_conv(default_conv))}
+    if args.variants:
+        variants = {k: variants[k] for k in args.variants.split(",")}
     inputs = {b: jnp.asarray(_images(b)) for b in BATCHES}
+    fns = {}
 
-    print(f"jax {jax.__version__}, torch {torch.__version__}, {os.cpu_count()} CPUs, "
+    print(f"jax {jax.__version__}, torch {worker.info['torch']} (2 threads), {os.cpu_count()} CPUs, "
           f"{SIZE}x{SIZE}, rounds={args.rounds} reps={args.reps}, "
+          f"XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}, "
+          f"{'sync' if args.sync_dispatch else 'async'} dispatch, "
           f"load average before: {os.getloadavg()[0]:.2f}")
-    for name, (p, dt) in variants.items():
-        t = time.perf_counter()
-        out = np.asarray(fn(p, inputs[1].astype(dt)).astype(jnp.float32))
+    for name, (p, dt, conv) in variants.items():
+        fn = jax.jit(jax.vmap(lambda p, x: R.resnet50_features(p, x), in_axes=(None, 0)))
+        R._conv = conv
+        try:
+            t = time.perf_counter()
+            out = np.asarray(fn(p, inputs[1].astype(dt)).astype(jnp.float32))
+            first = time.perf_counter() - t
+            t = time.perf_counter()
+            for b in BATCHES[1:]:
+                fn(p, inputs[b].astype(dt)).block_until_ready()
+            first_b8 = time.perf_counter() - t
+        finally:
+            R._conv = default_conv
         err = np.abs(out - ref).max() / np.abs(ref).max()
-        print(f"  {name:12s} compile+first (batch 1) {time.perf_counter() - t:6.2f} s, "
-              f"max rel err vs torch {err:.1e}")
-        for b in BATCHES[1:]:
-            fn(p, inputs[b].astype(dt)).block_until_ready()
-    n_compiled = fn._cache_size()
-    print(f"  compilations: {n_compiled} (3 variants x {len(BATCHES)} batches)")
+        print(f"  {name:18s} compile+first call: batch 1 {first:5.2f} s, batch {BATCHES[-1]} "
+              f"{first_b8:5.2f} s; max rel err vs torch {err:.1e}")
+        fns[name] = fn
 
     results: dict[tuple[str, int], list[float]] = {}
     for _ in range(args.rounds):
         for b in BATCHES:
-            results.setdefault(("torch", b), []).append(torch_time(b))
-            for asyncd in (True, False):
-                jax.config.update("jax_cpu_enable_async_dispatch", asyncd)
-                for name, (p, dt) in variants.items():
-                    x = inputs[b].astype(dt)
-                    fn(p, x).block_until_ready()
-                    t = time.perf_counter()
-                    for _ in range(args.reps):
-                        fn(p, x).block_until_ready()
-                    key = (f"{name}{'' if asyncd else ' sync'}", b)
-                    results.setdefault(key, []).append((time.perf_counter() - t) / args.reps)
-    jax.config.update("jax_cpu_enable_async_dispatch", True)
-    worker.stdin.close()
-    worker.wait()
-    assert fn._cache_size() == n_compiled, "recompiled while timing"
+            results.setdefault(("torch", b), []).append(worker.time(str(b), args.reps))
+            for name, (p, dt, _) in variants.items():
+                x = inputs[b].astype(dt)
+                fns[name](p, x).block_until_ready()
+                t = time_calls(lambda: fns[name](p, x).block_until_ready(), args.reps)
+                results.setdefault((name, b), []).append(t)
+    worker.close()
+    assert all(f._cache_size() == len(BATCHES) for f in fns.values()), "recompiled while timing"
 
     print(f"load average after: {os.getloadavg()[0]:.2f}")
-    names = list(dict.fromkeys(["torch"] + [n for n, _ in results if n != "torch"]))
-    for label, stat in (("median over rounds", statistics.median), ("best round", min)):
-        print(f"\n{label}:\n{'variant':20s}"
-              + "".join(f"  batch {b}: ms/call  img/s  vs torch" for b in BATCHES))
-        for name in names:
-            row = f"{name:20s}"
-            for b in BATCHES:
-                t = stat(results[(name, b)])
-                tt = stat(results[("torch", b)])
-                row += f"  {1e3 * t:15.1f} {b / t:6.1f} {tt / t:8.2f}x"
-            print(row)
+    print_tables(results, BATCHES)
 
 
 if __name__ == "__main__":

@@ -245,7 +245,26 @@ def update_running_stats(params: dict, batch_stats: dict, momentum: float = 0.1)
 
 
 def _conv(x: jax.Array, w: jax.Array, stride: int, pad: int) -> jax.Array:
-    """(H, W, I) x (kh, kw, I, O) -> (h, w, O), torch's symmetric zero padding."""
+    """(H, W, I) x (kh, kw, I, O) -> (h, w, O), torch's symmetric zero padding.
+
+    Unpadded 1x1 convolutions (two thirds of ResNet-50's, and most of its FLOPs) are written as a
+    matmul `(h*w, I) @ (I, O)` (after subsampling the input for stride 2): XLA's CPU backend sends
+    that to its GEMM, which on the 2-core benchmark machine made the whole trunk ~1.4x faster than
+    its generic convolution path (`experiments/bench_resnet.py`). Same result up to float rounding.
+    """
+    kh, kw, _, o = w.shape
+    if kh == 1 and kw == 1 and pad == 0:
+        if stride != 1:
+            x = x[::stride, ::stride]
+        h, ww, c = x.shape
+        y = jax.lax.dot_general(x.reshape(h * ww, c), w.reshape(c, o).astype(x.dtype),
+                                (((1,), (0,)), ((), ())))
+        return y.reshape(h, ww, o)
+    return _conv_xla(x, w, stride, pad)
+
+
+def _conv_xla(x: jax.Array, w: jax.Array, stride: int, pad: int) -> jax.Array:
+    """`_conv` through `lax.conv_general_dilated` for every kernel size."""
     y = jax.lax.conv_general_dilated(
         x[None],
         w.astype(x.dtype),
