@@ -149,6 +149,10 @@ def test_hand_files(tmp_path, hand_torch, hand_net, mean_pose):
     loaded = load_frankmocap_hand(ckpt, mean_file)
     assert isinstance(loaded, HandRegressor)
     _assert_same_net(loaded, hand_net)
+    legacy = tmp_path / "legacy.pth"  # torch's pre-1.6 format
+    torch.save(hand_torch.state_dict(), legacy, _use_new_zipfile_serialization=False)
+    _assert_same_net(load_frankmocap_hand(legacy, mean_file), hand_net)
+    legacy.unlink()
     with pytest.raises(CheckpointError, match="mean_mano_params"):
         load_frankmocap_hand(ckpt)
 
@@ -248,6 +252,9 @@ def test_body_files(tmp_path, body_torch, body_net, body_init):
     net = load_frankmocap_body(with_buffers)
     assert isinstance(net, BodyRegressor)
     _assert_same_net(net, body_net)
+    legacy = tmp_path / "legacy.pt"  # torch's pre-1.6 format
+    torch.save({"model": dict(sd)}, legacy, _use_new_zipfile_serialization=False)
+    _assert_same_net(load_frankmocap_body(legacy), body_net)
 
     bare = tmp_path / "bare.pt"
     torch.save({"model": {k: v for k, v in sd.items() if not k.startswith("init_")},
