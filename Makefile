@@ -20,6 +20,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(VENV)/bin/python experiments/bench_body_model.py
+	$(VENV)/bin/python experiments/bench_regressors.py
 
 clean:
 	rm -rf demo_output .pytest_cache
