@@ -1,4 +1,5 @@
-"""Shared timing harness for the JAX-vs-torch CPU benchmarks (`bench_resnet.py`, `bench_regressors.py`).
+"""Shared timing harness for the JAX-vs-torch CPU benchmarks (`bench_body_model.py`, `bench_resnet.py`,
+`bench_regressors.py`).
 
 torch runs in a worker process of its own that holds nothing but torch (torch's CPU speed was seen to
 suffer in processes that also run XLA). The benchmark script re-runs itself with `--torch-worker`;

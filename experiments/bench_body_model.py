@@ -23,7 +23,6 @@ Goals (issue 2): full forward >= 1.5x smplx at batch 1 and >= 2.5x at batch 64; 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import subprocess
@@ -33,6 +32,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from _timing import Worker, serve, start_jax, time_calls
 
 REPO = Path(__file__).resolve().parents[1]
 BATCHES = (1, 64)
@@ -48,20 +49,12 @@ def random_params(batch: int, seed: int = 0) -> dict[str, np.ndarray]:
             for name, shape in FIELDS.items()}
 
 
-def time_calls(fn, calls: int) -> float:
-    """Seconds per call over `calls` calls (the caller makes `fn` block until its result is ready)."""
-    start = time.perf_counter()
-    for _ in range(calls):
-        fn()
-    return (time.perf_counter() - start) / calls
-
-
 def calls_for(batch: int) -> int:
     return 40 if batch == 1 else 4
 
 
 def smplx_worker(model_path: str) -> None:
-    """Serve timing requests for smplx: read a batch size per line, answer seconds per call."""
+    """The smplx side (see `_timing.serve`): key = batch size."""
     import smplx
     import torch
 
@@ -73,17 +66,13 @@ def smplx_worker(model_path: str) -> None:
         with torch.no_grad():
             model(**inputs[batch])
 
-    for b in BATCHES:
-        run(b)
-    print(json.dumps({"torch": torch.__version__, "threads": torch.get_num_threads(),
-                      "smplx": getattr(smplx, "__version__", "0.1.28")}), flush=True)
-    for line in sys.stdin:
-        batch = int(line)
-        print(json.dumps(time_calls(lambda: run(batch), calls_for(batch))), flush=True)
+    serve({str(b): (lambda b=b: run(b)) for b in BATCHES},
+          {"torch": torch.__version__, "threads": torch.get_num_threads(),
+           "smplx": getattr(smplx, "__version__", "0.1.28")})
 
 
-def start_jax(cores: int | None, async_dispatch: bool):
-    """Import JAX configured for this benchmark; both settings only take effect before JAX starts.
+def start_jax_on(cores: int | None, async_dispatch: bool):
+    """Import JAX for this benchmark; both settings only take effect before JAX starts.
 
     Synchronous dispatch runs each computation on the calling thread: on this 2-core machine the
     hand-over to JAX's worker thread costs ~100-150 us per call, which dominates batch-1 calls (README,
@@ -91,10 +80,7 @@ def start_jax(cores: int | None, async_dispatch: bool):
     """
     if cores:
         os.sched_setaffinity(0, set(sorted(os.sched_getaffinity(0))[:cores]))
-    import jax
-
-    jax.config.update("jax_cpu_enable_async_dispatch", async_dispatch)
-    return jax
+    return start_jax(sync_dispatch=not async_dispatch)
 
 
 def main() -> None:
@@ -105,30 +91,24 @@ def main() -> None:
     parser.add_argument("--jax-cores", type=int, default=None,
                         help="pin the JAX process to this many cores (smplx keeps all); XLA sizes its "
                              "thread pool from the affinity, so this must happen before JAX starts")
-    parser.add_argument("--worker", metavar="MODEL_PATH", help=argparse.SUPPRESS)
+    parser.add_argument("--torch-worker", nargs=1, metavar="MODEL_PATH", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    if args.worker:
-        smplx_worker(args.worker)
+    if args.torch_worker:
+        smplx_worker(args.torch_worker[0])
         return
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "random_full_smplx.npz"
         subprocess.run([sys.executable, "-c", "import sys; from tests.helpers import write_random_smplx; "
                         "write_random_smplx(sys.argv[1], seed=0)", str(path)], cwd=REPO, check=True)
-        worker = subprocess.Popen([sys.executable, __file__, "--worker", str(path)], stdin=subprocess.PIPE,
-                                  stdout=subprocess.PIPE, text=True)
-        versions = json.loads(worker.stdout.readline())
-        jax = start_jax(args.jax_cores, args.async_dispatch)
+        worker = Worker(__file__, str(path))
+        versions = worker.info
+        jax = start_jax_on(args.jax_cores, args.async_dispatch)
         import jax.numpy as jnp
 
         from fmocap_jax import SmplxParams, load_smplx, smplx_forward, smplx_joints
 
         model = load_smplx(path)
-
-    def ask_smplx(batch: int) -> float:
-        worker.stdin.write(f"{batch}\n")
-        worker.stdin.flush()
-        return json.loads(worker.stdout.readline())
 
     print(f"jax {jax.__version__} ({jax.devices()[0].platform}), torch {versions['torch']} "
           f"({versions['threads']} threads), smplx {versions['smplx']}, {os.cpu_count()} CPUs, "
@@ -146,7 +126,7 @@ def main() -> None:
             fns[name] = lambda b=batched: jax.block_until_ready(b(model, params))
         times = {"smplx": [], "full": [], "joints": []}
         for _ in range(args.rounds):
-            times["smplx"].append(ask_smplx(batch))
+            times["smplx"].append(worker.time(str(batch), calls_for(batch)))
             for name, repeat in (("full", 1), ("joints", 10)):
                 time.sleep(0.05)
                 times[name].append(time_calls(fns[name], calls_for(batch) * repeat))
@@ -154,8 +134,7 @@ def main() -> None:
         for name in ("full", "joints"):
             rows.append((name, batch, batch / med["smplx"], batch / med[name], med["smplx"] / med[name],
                          GOALS[(name, batch)], compile_s[name]))
-    worker.stdin.close()
-    worker.wait()
+    worker.close()
 
     print(f"\n{'path':<8}{'batch':>6}{'smplx bodies/s':>16}{'ours bodies/s':>15}{'ratio':>8}"
           f"{'goal':>7}{'compile s':>11}")
