@@ -5,7 +5,7 @@ Command:   .venv/bin/python experiments/bench_resnet.py [--rounds 3] [--reps 2]
                [--sync-dispatch]
 Hardware:  the project's 2-core x86-64 CPU machine (Xeon with AVX-512/AMX, no GPU); torch limited
            to 2 threads.
-Runtime:   about 2.5 minutes with all 5 variants (about 1 minute with two).
+Runtime:   about 3-4 minutes with all 10 variants (estimated) (about 1 minute with two).
 
 torch side: torchvision's resnet50 trunk re-created with the same module names (torchvision is not
 installed), random weights and BN stats, `eval()` under `torch.inference_mode()`, NCHW, followed by
@@ -23,6 +23,11 @@ with the same weights (converted with `resnet50_params_from_state_dict`):
   folded-bf16       folded, params and image in bfloat16 (accuracy printed)
   xla-conv (old)    every conv through `lax.conv_general_dilated` (the library before the change)
   im2col all convs  also the 3x3s and the 7x7 stem as one matmul on a patch matrix
+  nchw 3x3          the 3x3 stride-1 convs with NCHW/OIHW dimension numbers (transposes around)
+  s2d stem+3x3/2    stride-2 convs (7x7 stem, 3x3/2s) as stride-1 ceil(k/2)^2 convs on a
+                    space-to-depth input (kernel zero-padded to even size); `s2d stem`, `s2d 3x3/2`:
+                    one kind only
+  im2col stem       only the 7x7 stem as a patch-matrix matmul
 `--xla-flags` appends to XLA_FLAGS and `--sync-dispatch` sets `jax_cpu_enable_async_dispatch=False`,
 both before JAX starts (they have no effect later). Compile time is reported apart.
 
@@ -37,6 +42,22 @@ Results (2-core machine, load average 1.5-2.5 from other jobs, --rounds 3 --reps
   --xla_cpu_experimental_onednn_custom_call=true, --sync-dispatch. Folding BN: no gain (XLA fuses
   the scale/shift into the conv/dot output). bf16: slower (no fast path used) and 5e-3 accurate.
   im2col for the 3x3s/stem: slower at batch 1, no better at batch 8, compiles 2-3x longer.
+Layout / stride-2 experiments (same machine, load 1.0-1.6, --rounds 3-4 --reps 2; ms per call,
+median / min, batch 1 and batch 8; all variants within 1e-6 of the default's output):
+  run A (rounds 3): torch 121/100, 612/505; unfolded 109/96, 668/618; nchw 3x3 96/88, 677/641;
+    s2d stem+3x3/2 136/116, 903/864; s2d stem 123/110, 770/747; s2d 3x3/2 146/110, 797/745;
+    im2col stem 119/98, 679/674.
+  run B (rounds 4): torch 116/105, 678/532; unfolded 101/99, 618/575; nchw 3x3 107/104, 670/604;
+    s2d stem+3x3/2 128/123, 828/705; im2col stem 112/90, 650/578.
+  * Under vmap the batch already is XLA's conv batch dimension (one `b01f_01io->b01f` convolution
+    per layer, no loop) and each 1x1 matmul is one (B*h*w, C) @ (C, C') dot after optimisation
+    (e.g. f32[6272,256] for layer1 at batch 8), so no einsum rewrite is needed.
+  * NCHW/OIHW: XLA's layout assignment turns it back into the same NHWC convolution (the compiled
+    HLO has the same 17 `b01f_01io->b01f` convs and no transposes); differences are noise.
+  * space-to-depth: 8-35% slower (the zero-padded even kernel does 16/9 (3x3) and 64/49 (7x7) the
+    FLOPs, and XLA's 2x2-kernel conv is not faster per FLOP). im2col stem: no gain.
+  Per-conv micro-timings at batch 8 (3x3 via NHWC conv vs im2col vs a sum of 9 shifted matmuls)
+  changed winner from one run to the next: no consistent per-shape choice either.
 Goals (>= 1.0x at batch 1, >= 1.2x at batch 8): batch 1 met in the medians at moderate load, batch 8
 at ~1.0-1.1x, i.e. NOT reliably met.
 """
@@ -127,6 +148,59 @@ def _im2col_conv(orig):
     return conv
 
 
+def _nchw_3x3_conv(orig):
+    """3x3 stride-1 convs with NCHW/OIHW dimension numbers (transposed around the conv)."""
+    import jax
+
+    def conv(x, w, stride, pad):
+        kh, kw, _, _ = w.shape
+        if kh == 3 and kw == 3 and stride == 1:
+            y = jax.lax.conv_general_dilated(
+                x.transpose(2, 0, 1)[None], w.transpose(3, 2, 0, 1).astype(x.dtype),
+                window_strides=(1, 1), padding=((pad, pad), (pad, pad)),
+                dimension_numbers=("NCHW", "OIHW", "NCHW"))
+            return y[0].transpose(1, 2, 0)
+        return orig(x, w, stride, pad)
+
+    return conv
+
+
+def _s2d_conv(orig, stem=True, s2=True):
+    """Stride-2 kxk convs (the 7x7 stem, the 3x3/2s) as stride-1 ceil(k/2)^2 convs on a
+    space-to-depth (2x2 -> channels) input, the kernel zero-padded to even size."""
+    import jax.numpy as jnp
+
+    def conv(x, w, stride, pad):
+        kh, kw, c, o = w.shape
+        if stride == 2 and kh > 1 and ((kh == 7 and stem) or (kh == 3 and s2)):
+            h, wd, _ = x.shape
+            ho, wo = (h + 2 * pad - kh) // 2 + 1, (wd + 2 * pad - kw) // 2 + 1
+            eh, ew = (h + 2 * pad) % 2, (wd + 2 * pad) % 2
+            xp = jnp.pad(x, ((pad, pad + eh), (pad, pad + ew), (0, 0)))
+            h2, w2 = xp.shape[0] // 2, xp.shape[1] // 2
+            xs = xp.reshape(h2, 2, w2, 2, c).transpose(0, 2, 1, 3, 4).reshape(h2, w2, 4 * c)
+            k2h, k2w = (kh + 1) // 2, (kw + 1) // 2
+            wp = jnp.pad(w, ((0, 2 * k2h - kh), (0, 2 * k2w - kw), (0, 0), (0, 0)))
+            ws = wp.reshape(k2h, 2, k2w, 2, c, o).transpose(0, 2, 1, 3, 4, 5)
+            ws = ws.reshape(k2h, k2w, 4 * c, o)
+            return orig(xs, ws, 1, 0)[:ho, :wo]
+        return orig(x, w, stride, pad)
+
+    return conv
+
+
+def _im2col_stem_conv(orig):
+    """Only the 7x7 stem as one matmul on a (112*112, 147) patch matrix."""
+    im2col = _im2col_conv(orig)
+
+    def conv(x, w, stride, pad):
+        if w.shape[0] == 7:
+            return im2col(x, w, stride, pad)
+        return orig(x, w, stride, pad)
+
+    return conv
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--rounds", type=int, default=3)
@@ -164,7 +238,12 @@ def main() -> None:
                 "folded": (folded, jnp.float32, default_conv),
                 "folded-bf16": (folded_bf16, jnp.bfloat16, default_conv),
                 "xla-conv (old)": (params, jnp.float32, R._conv_xla),
-                "im2col all convs": (params, jnp.float32, _im2col_conv(default_conv))}
+                "im2col all convs": (params, jnp.float32, _im2col_conv(default_conv)),
+                "nchw 3x3": (params, jnp.float32, _nchw_3x3_conv(default_conv)),
+                "s2d stem+3x3/2": (params, jnp.float32, _s2d_conv(default_conv)),
+                "s2d stem": (params, jnp.float32, _s2d_conv(default_conv, s2=False)),
+                "s2d 3x3/2": (params, jnp.float32, _s2d_conv(default_conv, stem=False)),
+                "im2col stem": (params, jnp.float32, _im2col_stem_conv(default_conv))}
     if args.variants:
         variants = {k: variants[k] for k in args.variants.split(",")}
     inputs = {b: jnp.asarray(_images(b)) for b in BATCHES}
