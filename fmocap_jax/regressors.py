@@ -59,6 +59,7 @@ from jaxtyping import Array, Float
 from .errors import CheckpointError
 from .resnet import resnet50_features, resnet50_params_from_state_dict
 from .rotation import rot6d_to_matrix
+from .torch_checkpoint import flatten_state_dict, load_torch_checkpoint, state_dict_from_checkpoint, strip_prefix
 
 __all__ = [
     "BODY_NUM_ITER",
@@ -242,19 +243,6 @@ def _take_linear(sd, prefix: str, n_in: int, n_out: int, consumed: set[str]) -> 
     return Linear(jnp.asarray(np.ascontiguousarray(w.T)), jnp.asarray(b))
 
 
-def _strip_module(sd: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Remove `module.` (DataParallel) prefixes, key by key, repeatedly."""
-    out = {}
-    for k, v in sd.items():
-        name = k
-        while name.startswith("module."):
-            name = name[len("module."):]
-        if name in out:
-            raise CheckpointError(f"checkpoint has key {name!r} both with and without a 'module.' prefix")
-        out[name] = v
-    return out
-
-
 def hand_mean_params(mean_pose: np.ndarray) -> np.ndarray:
     """FrankMocap's hand `mean_params` (61,): `[5, 0, 0] + [0, 0, 0] + mean_pose[3:48] + zeros(10)`.
 
@@ -282,7 +270,7 @@ def hand_regressor_from_state_dict(sd: Mapping[str, np.ndarray], mean_pose: np.n
         CheckpointError: a key is missing or mis-shaped, or a key is left unused (strict loading;
             `num_batches_tracked` excepted); the message names the key(s).
     """
-    sd = _strip_module(sd)
+    sd = strip_prefix(sd)
     resnet, consumed = resnet50_params_from_state_dict(sd, prefix="main_encoder.")
     consumed = set(consumed)
     fc1 = _take_linear(sd, "main_encoder.fc1", FEATURE_SIZE, HIDDEN_SIZE, consumed)
@@ -316,7 +304,7 @@ def body_regressor_from_state_dict(
         CheckpointError: a needed weight is missing or mis-shaped, or an `init_*` buffer is in
             neither the checkpoint nor `mean_params`.
     """
-    sd = _strip_module(sd)
+    sd = strip_prefix(sd)
     resnet, consumed = resnet50_params_from_state_dict(sd, prefix="")
     consumed = set(consumed)
     in1 = FEATURE_SIZE + BODY_POSE_SIZE + 10 + 3
@@ -453,8 +441,6 @@ def _load_npz(path: Path, kind: str) -> HandRegressor | BodyRegressor:
 
 
 def _torch_state_dict(path: Path) -> dict[str, np.ndarray]:
-    from .torch_checkpoint import flatten_state_dict, load_torch_checkpoint, state_dict_from_checkpoint
-
     obj = load_torch_checkpoint(path)
     return flatten_state_dict(state_dict_from_checkpoint(obj))
 

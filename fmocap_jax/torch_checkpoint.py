@@ -502,10 +502,20 @@ def flatten_state_dict(d: Mapping[Any, Any] | Iterable[Any], prefix: str = "") -
 
 
 def strip_prefix(state_dict: Mapping[str, Any], prefix: str = "module.") -> dict[str, Any]:
-    """`state_dict` with `prefix` removed from its keys, only when every key has it (else a plain copy)."""
-    if state_dict and all(isinstance(k, str) and k.startswith(prefix) for k in state_dict):
-        return {k[len(prefix):]: v for k, v in state_dict.items()}
-    return dict(state_dict)
+    """`state_dict` with `prefix` (DataParallel's `module.`) removed from every key that has it, repeatedly.
+
+    Raises:
+      CheckpointError: a key appears both with and without the prefix.
+    """
+    out: dict[str, Any] = {}
+    for key, value in state_dict.items():
+        name = key
+        while isinstance(name, str) and name.startswith(prefix):
+            name = name[len(prefix):]
+        if name in out:
+            raise CheckpointError(f"checkpoint has key {name!r} both with and without a {prefix!r} prefix")
+        out[name] = value
+    return out
 
 
 def _is_flat_state_dict(obj: Any) -> bool:

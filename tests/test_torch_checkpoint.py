@@ -165,7 +165,10 @@ def test_helpers():
     assert flat["s"].shape == () and flatten_state_dict({"w": a}, prefix="net.") == {"net.w": a}
 
     assert strip_prefix({"module.a": a, "module.b": b}) == {"a": a, "b": b}
-    assert strip_prefix({"module.a": a, "b": b}) == {"module.a": a, "b": b}  # not every key has it
+    assert strip_prefix({"module.a": a, "b": b}) == {"a": a, "b": b}  # key by key
+    assert strip_prefix({"module.module.a": a}) == {"a": a}
+    with pytest.raises(CheckpointError, match="both with and without"):
+        strip_prefix({"module.a": a, "a": b})
     assert strip_prefix({}, "module.") == {}
 
     assert state_dict_from_checkpoint({"state_dict": {"w": a}, "epoch": 1}) == {"w": a}
