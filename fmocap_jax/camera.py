@@ -108,6 +108,10 @@ def project_hand_weak_perspective(
     return project_hand_weak_perspective_3d(points, camera, crop_size)[:, :2]
 
 
+MIRROR_CAMERA_SIGNS = (1.0, -1.0, 1.0)
+"""Flipping a crop horizontally acts on `[s, tx, ty]` as `[s, -tx, ty]`."""
+
+
 def mirror_camera(camera: Float[Array, "3"]) -> Float[Array, "3"]:
     """The camera of the horizontally flipped crop: `[s, -tx, ty]` (body and hand cameras alike).
 
@@ -117,7 +121,7 @@ def mirror_camera(camera: Float[Array, "3"]) -> Float[Array, "3"]:
     """
     if camera.shape != (3,):
         raise ValueError(f"camera must have shape (3,), got {camera.shape}; batch with jax.vmap")
-    return camera * jnp.asarray([1.0, -1.0, 1.0], camera.dtype)
+    return camera * jnp.asarray(MIRROR_CAMERA_SIGNS, camera.dtype)
 
 
 def crop_to_image(points_crop: Float[Array, "N D"], crop: CropInfo) -> Float[Array, "N D"]:

@@ -54,7 +54,7 @@ HAND_VECTOR_SIZE = 3 + 3 + 3 * skeleton.NUM_HAND_JOINTS + NUM_HAND_BETAS  # 61
 _WRIST = {"right": skeleton.RIGHT_WRIST, "left": skeleton.LEFT_WRIST}
 _FINGER_JOINTS = {"right": skeleton.RIGHT_HAND_JOINTS, "left": skeleton.LEFT_HAND_JOINTS}
 _OPENPOSE_JOINTS = {"right": skeleton.RIGHT_HAND_OPENPOSE_JOINTS, "left": skeleton.LEFT_HAND_OPENPOSE_JOINTS}
-_MIRROR_AXIS_ANGLE = np.array([1.0, -1.0, -1.0])
+MIRROR_AXIS_ANGLE_SIGNS = np.array([1.0, -1.0, -1.0])
 """Reflection x -> -x acts on a rotation vector as (x, y, z) -> (x, -y, -z)."""
 
 
@@ -340,7 +340,7 @@ def mirror_points(points: Float[Array, "N 3"]) -> Float[Array, "N 3"]:
 
 def mirror_axis_angles(axis_angles: Float[Array, "N 3"]) -> Float[Array, "N 3"]:
     """The rotations `M R M` (M = diag(-1, 1, 1)) as rotation vectors: (x, y, z) -> (x, -y, -z)."""
-    return axis_angles * jnp.asarray(_MIRROR_AXIS_ANGLE, axis_angles.dtype)[None, :]
+    return axis_angles * jnp.asarray(MIRROR_AXIS_ANGLE_SIGNS, axis_angles.dtype)[None, :]
 
 
 def mirror_hand_params(params: HandParams) -> HandParams:
@@ -363,5 +363,5 @@ def mean_hand_mirror_error(model: SmplxModel) -> float:
     gives the mirrored full pose (mean included), FrankMocap's assumption for its left hands. It is
     trivially zero for a model loaded with `flat_hand_mean=True` (both means are zero).
     """
-    mirrored = np.asarray(model.right_hand_mean, np.float64) * _MIRROR_AXIS_ANGLE[None, :]
+    mirrored = np.asarray(model.right_hand_mean, np.float64) * MIRROR_AXIS_ANGLE_SIGNS[None, :]
     return float(np.abs(np.asarray(model.left_hand_mean, np.float64) - mirrored).max())

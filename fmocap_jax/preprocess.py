@@ -43,7 +43,8 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
-from .camera import CropInfo
+from .camera import MIRROR_CAMERA_SIGNS, CropInfo
+from .hand_model import HAND_VECTOR_SIZE, MIRROR_AXIS_ANGLE_SIGNS, NUM_HAND_BETAS
 
 __all__ = [
     "BODY_MIN_CROP",
@@ -52,7 +53,6 @@ __all__ = [
     "IMAGENET_STD",
     "body_crop",
     "body_crop_box",
-    "flip_hand_vector",
     "hand_crop",
     "hand_crop_box",
     "unflip_left_hand_output",
@@ -145,17 +145,10 @@ def hand_crop(
     return np.ascontiguousarray(crop), info
 
 
-def _hand_sign() -> np.ndarray:
-    sign = np.ones(61)
-    sign[1] = -1.0  # cam tx
-    pose = np.ones(48)
-    pose[1::3] = -1.0
-    pose[2::3] = -1.0  # y, z axis-angle components of all 16 joints (wrist included)
-    sign[3:51] = pose
-    return sign
-
-
-_HAND_SIGN = _hand_sign()
+# The mirror of the 61-vector: `camera.mirror_camera` on the camera and `hand_model.mirror_hand_params`
+# on the 16 rotation vectors (wrist included), betas unchanged.
+_HAND_SIGN = np.concatenate([MIRROR_CAMERA_SIGNS, np.tile(MIRROR_AXIS_ANGLE_SIGNS, 16), np.ones(NUM_HAND_BETAS)])
+assert _HAND_SIGN.shape == (HAND_VECTOR_SIZE,)
 
 
 def unflip_left_hand_output(vector):
@@ -163,7 +156,7 @@ def unflip_left_hand_output(vector):
 
     `cam tx *= -1` and the y and z axis-angle components of all 16 joints (wrist included) `*= -1`;
     `s`, `ty` and the betas unchanged. An involution (applying it twice is the identity), so it also
-    mirrors a right-hand vector into the left-hand convention (`flip_hand_vector`).
+    mirrors a right-hand vector into the left-hand convention.
 
     Args:
         vector: (..., 61) numpy or JAX array.
@@ -171,13 +164,10 @@ def unflip_left_hand_output(vector):
     Returns:
         The same shape and array type.
     """
-    if vector.shape[-1] != 61:
-        raise ValueError(f"expected (..., 61) hand vectors, got {vector.shape}")
-    sign = _HAND_SIGN.astype(vector.dtype).reshape((1,) * (vector.ndim - 1) + (61,))
+    if vector.shape[-1] != HAND_VECTOR_SIZE:
+        raise ValueError(f"expected (..., {HAND_VECTOR_SIZE}) hand vectors, got {vector.shape}")
+    sign = _HAND_SIGN.astype(vector.dtype).reshape((1,) * (vector.ndim - 1) + (HAND_VECTOR_SIZE,))
     return vector * sign
-
-
-flip_hand_vector = unflip_left_hand_output
 
 
 # --------------------------------------------------------------------------------------------------

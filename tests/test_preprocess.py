@@ -14,7 +14,6 @@ from fmocap_jax.preprocess import (
     IMAGENET_STD,
     body_crop,
     body_crop_box,
-    flip_hand_vector,
     hand_crop,
     hand_crop_box,
     unflip_left_hand_output,
@@ -190,7 +189,7 @@ def test_unflip_is_an_involution():
     batch = np.stack([_vector(2), _vector(3)]).astype(np.float32)
     out = unflip_left_hand_output(jnp.asarray(batch))
     assert isinstance(out, jnp.ndarray) and out.shape == (2, 61) and out.dtype == jnp.float32
-    np.testing.assert_array_equal(np.asarray(flip_hand_vector(out)), batch)
+    np.testing.assert_array_equal(np.asarray(unflip_left_hand_output(out)), batch)
     u = unflip_left_hand_output(v)
     np.testing.assert_array_equal(u[[0, 2]], v[[0, 2]])  # s, ty
     assert u[1] == -v[1]  # tx
