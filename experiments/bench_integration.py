@@ -1,0 +1,96 @@
+"""Benchmark of the integration module on the recovery setting (issue 4, section 6).
+
+A synthetic clip (`fmocap_jax.synthetic_clip`: plausible whole-body poses of the embedded model,
+2 px keypoint noise, regressor-like errors of ~15 degrees per joint and 30 degrees at the wrists),
+integrated by copy-and-paste and by the optimisation (optimistix Levenberg-Marquardt, 20 steps,
+vmapped over the clip's frames). Prints a table and, as its last line, one JSON object with
+`frames, lm_steps, fps_copy_paste, fps_optimize, reproj_px_init, reproj_px_final, wrist_deg_init,
+wrist_deg_final` (init: copy-and-paste without Γ, the optimisation's start).
+
+Goals on a 2-core CPU: optimisation >= 200 frames/s, copy-and-paste >= 100,000 frames/s. There is
+no reference implementation to run beside it (FrankMocap never released its optimisation; the
+paper's ran at 1.1 frames/s on a GPU), so the figures are absolute. Each timing is the median of
+`--rounds` calls after a warm-up (compile) call.
+
+    python experiments/bench_integration.py [--frames 256] [--hand-pose-dims 6] [--rounds 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _timing import start_jax  # noqa: E402
+
+
+def _median_seconds(fn, rounds: int) -> float:
+    times = []
+    for _ in range(rounds):
+        start = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--frames", type=int, default=256)
+    parser.add_argument("--hand-pose-dims", type=int, default=6, help="finger coordinates fitted per hand")
+    parser.add_argument("--rounds", type=int, default=3)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+
+    jax = start_jax(sync_dispatch=True)
+    import numpy as np
+
+    import fmocap_jax as fj
+    from fmocap_jax.integration import FitConfig, copy_and_paste, fit_whole_body_frames, wrist_global_error_deg
+
+    model = fj.load_smplx()
+    clip = fj.synthetic_clip(model, jax.random.PRNGKey(args.seed), args.frames)
+
+    paste = jax.jit(lambda clip, convert: jax.vmap(
+        lambda b, l, r, h: copy_and_paste(model, b, l, r, h, convert_wrists=convert))(
+        clip.body, clip.left_hand, clip.right_hand, clip.hands_present), static_argnums=1)
+    config = FitConfig(hand_pose_dims=args.hand_pose_dims)
+    prior = jax.block_until_ready(paste(clip, True))
+    init = jax.block_until_ready(paste(clip, False))
+
+    start = time.perf_counter()
+    result = jax.block_until_ready(fit_whole_body_frames(model, config, prior, init, clip.observation))
+    compile_s = time.perf_counter() - start
+    t_paste = _median_seconds(lambda: jax.block_until_ready(paste(clip, True)), max(args.rounds, 20))
+    t_fit = _median_seconds(
+        lambda: jax.block_until_ready(fit_whole_body_frames(model, config, prior, init, clip.observation)),
+        args.rounds)
+
+    wrist = jax.jit(jax.vmap(wrist_global_error_deg))
+    summary = {
+        "frames": args.frames,
+        "lm_steps": int(np.max(np.asarray(result.num_steps))),
+        "fps_copy_paste": round(args.frames / t_paste, 1),
+        "fps_optimize": round(args.frames / t_fit, 2),
+        "reproj_px_init": round(float(np.mean(result.reproj_px_init)), 3),
+        "reproj_px_final": round(float(np.mean(result.reproj_px_final)), 3),
+        "wrist_deg_init": round(float(np.mean(wrist(init.params, clip.truth.params))), 3),
+        "wrist_deg_final": round(float(np.mean(wrist(result.whole_body.params, clip.truth.params))), 3),
+    }
+    copy_paste_wrist = float(np.mean(wrist(prior.params, clip.truth.params)))
+    print(f"jax {jax.__version__}, {args.frames} frames, hand_pose_dims={args.hand_pose_dims}, "
+          f"first fit call (compile + run) {compile_s:.1f} s")
+    print(f"{'':24s}{'ms / clip':>12s}{'frames/s':>12s}{'goal':>10s}")
+    print(f"{'copy-and-paste':24s}{t_paste * 1e3:12.2f}{args.frames / t_paste:12.0f}{100000:10d}")
+    print(f"{'optimisation (20 LM)':24s}{t_fit * 1e3:12.1f}{args.frames / t_fit:12.1f}{200:10d}")
+    print(f"reprojection (px, mean): init {summary['reproj_px_init']:.2f} -> final {summary['reproj_px_final']:.2f}")
+    print(f"wrist error (deg, mean): init {summary['wrist_deg_init']:.2f}, copy-and-paste {copy_paste_wrist:.2f}, "
+          f"final {summary['wrist_deg_final']:.2f}")
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,36 @@
+"""The whole-body integration module (paper section 3.4): Γ, copy-and-paste, optimisation, smoothing."""
+
+from .copy_paste import HAND_ORDER as HAND_ORDER
+from .copy_paste import WholeBody as WholeBody
+from .copy_paste import copy_and_paste as copy_and_paste
+from .exemplar import ExemplarConfig as ExemplarConfig
+from .exemplar import ExemplarResult as ExemplarResult
+from .exemplar import exemplar_fine_tune as exemplar_fine_tune
+from .keypoints import MEDIAPIPE_HOLISTIC as MEDIAPIPE_HOLISTIC
+from .keypoints import OPENPOSE_BODY25_HANDS as OPENPOSE_BODY25_HANDS
+from .keypoints import KeypointSet as KeypointSet
+from .keypoints import keypoint_set as keypoint_set
+from .kinematics import fitting_keypoints as fitting_keypoints
+from .kinematics import keypoints_3d as keypoints_3d
+from .kinematics import keypoints_jacobian as keypoints_jacobian
+from .objective import JOINT_LIMITS as JOINT_LIMITS
+from .objective import FitWeights as FitWeights
+from .objective import KeypointObservation as KeypointObservation
+from .objective import geman_mcclure as geman_mcclure
+from .optimize import LM_STEPS as LM_STEPS
+from .optimize import FitConfig as FitConfig
+from .optimize import FitResult as FitResult
+from .optimize import FitVariables as FitVariables
+from .optimize import fit_whole_body as fit_whole_body
+from .optimize import fit_whole_body_frames as fit_whole_body_frames
+from .optimize import optimize_integration as optimize_integration
+from .smoothing import PAPER_SMOOTHING_KERNEL as PAPER_SMOOTHING_KERNEL
+from .smoothing import smooth_axis_angles as smooth_axis_angles
+from .smoothing import smooth_rotations as smooth_rotations
+from .smoothing import smooth_sequence as smooth_sequence
+from .smoothing import smooth_whole_body as smooth_whole_body
+from .synthetic_clip import SyntheticClip as SyntheticClip
+from .synthetic_clip import synthetic_clip as synthetic_clip
+from .synthetic_clip import wrist_global_error_deg as wrist_global_error_deg
+from .wrist import wrist_global_to_local as wrist_global_to_local
+from .wrist import wrist_local_to_global as wrist_local_to_global

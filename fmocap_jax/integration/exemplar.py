@@ -1,0 +1,139 @@
+"""The exemplar fine-tuning prior (paper section 3.4, after Joo et al., "Exemplar Fine-Tuning").
+
+Instead of a pose prior term, the paper fine-tunes the body module M_B on each frame: its weights
+become the variables, and the network's own structure keeps the pose plausible. Here the whole
+body is copy-and-paste of the fine-tuned body prediction with the hand modules' outputs (Γ
+included, so the hands' orientations hold and the arms move to put them at their keypoints), and
+the loss is the 2D term of `objective.py` (same keypoint sets, weights, Geman-McClure) plus the
+shape regulariser. It is minimised by Adam (optax) for a few steps, every frame from the original
+weights (the paper's per-frame, independent fine-tuning). Batch norm uses the running statistics
+(inference mode) throughout.
+
+Selectable as the prior of the optimisation integration: `exemplar_fine_tune` gives the frame's
+whole body directly; `optimize_integration` with its output as prior and initialisation
+then refines the wrists and fingers with the regressor prior.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import optax
+from jaxtyping import Array, Bool, Float
+
+from ..body_model import SmplxModel, full_pose, shape_coefficients
+from ..regressor_outputs import BodyPrediction, HandPrediction
+from ..regressors import BodyRegressor, body_regressor_single
+from .copy_paste import WholeBody, copy_and_paste
+from .keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
+from .kinematics import fitting_keypoints
+from .objective import (
+    FitWeights,
+    KeypointObservation,
+    geman_mcclure,
+    keypoint_weights,
+    reprojection_errors,
+    safe_sqrt,
+    sanitize_observation,
+)
+
+__all__ = ["ExemplarConfig", "ExemplarResult", "exemplar_fine_tune"]
+
+
+def _as_float(x) -> Array:
+    return jnp.asarray(x, dtype=jnp.result_type(float))
+
+
+class ExemplarConfig(eqx.Module):
+    """Exemplar fine-tuning settings; `weights` and `learning_rate` are traced, the rest static."""
+
+    weights: FitWeights = eqx.field(default_factory=FitWeights)
+    learning_rate: Array = eqx.field(default=5e-6, converter=_as_float)
+    """Adam's step size (EFT's setting)."""
+    keypoints: KeypointSet = eqx.field(static=True, default=OPENPOSE_BODY25_HANDS)
+    steps: int = eqx.field(static=True, default=20)
+
+
+class ExemplarResult(NamedTuple):
+    whole_body: WholeBody
+    """Copy-and-paste of the fine-tuned body prediction with the hands."""
+    body: BodyPrediction
+    """The fine-tuned network's prediction."""
+    losses: Float[Array, "steps+1"]
+    """The loss before each step and after the last."""
+
+
+def _whole_body(model, net, image, left_hand, right_hand, hands_present) -> WholeBody:
+    body = BodyPrediction(*body_regressor_single(net, image))
+    return copy_and_paste(model, body, left_hand, right_hand, hands_present)
+
+
+def _loss(model, config: ExemplarConfig, net, image, left_hand, right_hand, hands_present, observation):
+    w = config.weights
+    whole = _whole_body(model, net, image, left_hand, right_hand, hands_present)
+    params = whole.params
+    joints = fitting_keypoints(model, full_pose(model, params), shape_coefficients(params),
+                               tuple(config.keypoints.model_joint_ids))
+    errors = geman_mcclure(reprojection_errors(joints, whole.camera, observation), w.robust_scale)
+    _, conf = sanitize_observation(observation)
+    r2d = safe_sqrt(keypoint_weights(w, config.keypoints, conf))[:, None] * errors
+    return 0.5 * (jnp.sum(r2d * r2d) + w.shape_regularizer * jnp.sum(params.betas * params.betas))
+
+
+_FROZEN = ("running_mean", "running_var", "init_pose", "init_shape", "init_cam")
+
+
+def _trainable_spec(net: BodyRegressor):
+    """True for the network's weights; False for batch-norm statistics and the initial estimates."""
+    def trainable(path, leaf):
+        names = {getattr(k, "key", getattr(k, "name", None)) for k in path}
+        return eqx.is_inexact_array(leaf) and not names & set(_FROZEN)
+    return jax.tree_util.tree_map_with_path(trainable, net)
+
+
+@jax.jit
+def exemplar_fine_tune(
+    model: SmplxModel,
+    config: ExemplarConfig,
+    net: BodyRegressor,
+    image: Float[Array, "224 224 3"],
+    left_hand: HandPrediction,
+    right_hand: HandPrediction,
+    hands_present: Bool[Array, "2"],
+    observation: KeypointObservation,
+) -> ExemplarResult:
+    """Fine-tune the body network on one frame and integrate its prediction (see the module docstring).
+
+    Args:
+      model: the body model.
+      config: weights, learning rate and step count.
+      net: the body regressor (its weights are the variables; the original is not changed).
+      image: (224, 224, 3) the frame's body crop, normalised as `body_regressor` expects.
+      left_hand, right_hand, hands_present: the hand modules' outputs (left un-flipped), as for
+        `copy_and_paste`.
+      observation: the frame's keypoints in `config.keypoints` order, with the body crop.
+    Returns:
+      `ExemplarResult`.
+    """
+    trainable, static = eqx.partition(net, _trainable_spec(net))
+    optimizer = optax.adam(config.learning_rate)
+
+    def loss_of(params):
+        return _loss(model, config, eqx.combine(params, static), image, left_hand, right_hand,
+                     hands_present, observation)
+
+    def step(carry, _):
+        params, opt_state = carry
+        loss, grads = jax.value_and_grad(loss_of)(params)
+        updates, opt_state = optimizer.update(grads, opt_state, params)
+        return (optax.apply_updates(params, updates), opt_state), loss
+
+    (params, _), losses = jax.lax.scan(step, (trainable, optimizer.init(trainable)), None, length=config.steps)
+    tuned = eqx.combine(params, static)
+    final_loss = loss_of(params)
+    whole = _whole_body(model, tuned, image, left_hand, right_hand, hands_present)
+    body = BodyPrediction(*body_regressor_single(tuned, image))
+    return ExemplarResult(whole_body=whole, body=body, losses=jnp.concatenate([losses, final_loss[None]]))

@@ -1,0 +1,186 @@
+"""The integration objective (paper eq. 9), `F = F_2d + F_pri`, written as residuals.
+
+Levenberg-Marquardt minimises `0.5 * sum(r**2)`, so every term is a residual vector whose squared
+norm is the term's cost. Units: 2D errors are in **body-crop pixels** (the 224 crop of the body
+module, whose camera the whole body shares), so the weights do not depend on the image size;
+rotations in radians; shape coefficients unitless.
+
+F_2d, one residual pair per keypoint k (detector keypoint `x_k`, confidence `c_k`, table weight
+`t_k`, part weight `w_part`):
+
+    e_k   = Pi(c_w, J_w[k]) - x_k                                   (body camera, crop pixels)
+    r_k   = sqrt(w_part t_k c_k) * rho(e_k)
+    rho(e) = e * sigma / sqrt(|e|^2 + sigma^2)  (Geman-McClure: |rho(e)|^2 = sigma^2 |e|^2 / (|e|^2 + sigma^2))
+
+F_pri, the regressors' outputs as a prior, a shape regulariser and joint-angle limits:
+
+    body pose      sqrt(w_bp) (theta_w - theta_b)      global orientation + body joints, wrists excluded
+    hand pose      sqrt(w_hp) (z + (theta_init - theta_h) B^T)   finger-pose coordinates z (see below)
+    hand orient    sqrt(w_ho) (G_wrist(theta_w) - R(phi_h))      Frobenius, each hand that was found
+    shape          sqrt(w_s + w_sr) (beta_w - beta*),  beta* = w_s beta_b / (w_s + w_sr)
+                   (the sum of closeness to the body module's beta and a pull toward zero)
+    joint limits   sqrt(w_lim) (relu(lo - a) + relu(a - hi))  per limited axis-angle component a
+
+The fingers are fitted in `k` coordinates per hand: `theta_hand = theta_init + z B` with `B` the
+model's first k hand-PCA components (`hands_components*`, orthonormal rows) or, for k = 45, the
+identity. The hand-pose prior is written in those coordinates (the projection of the distance to
+the hand module's pose on the span, exact when the initial fingers are the hand module's, as they
+are here).
+
+The joint limits bound the axis-angle components of the full pose (mean hand included) of the
+knees (flexion about x), the elbows (about y) and the four fingers of each hand (about z),
+in the SMPL-X rest frame (y up, T-pose, palms down). Axis-angle components equal Euler angles only
+to first order; as limits they are meant to stop hyperextension, not to model anatomy exactly.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float
+
+from .. import skeleton
+from ..camera import CropInfo, image_to_crop, project_body_weak_perspective
+from .keypoints import KeypointSet
+
+__all__ = [
+    "FitWeights",
+    "JOINT_LIMITS",
+    "KeypointObservation",
+    "geman_mcclure",
+    "joint_limit_residuals",
+    "keypoint_weights",
+    "mean_reprojection_px",
+    "reprojection_errors",
+    "safe_sqrt",
+    "sanitize_observation",
+]
+
+
+def _as_weight(x) -> Array:
+    return jnp.asarray(x, dtype=jnp.result_type(float))
+
+
+class FitWeights(eqx.Module):
+    """The objective's weights: array leaves (traced under jit, so changing one never recompiles;
+    differentiable, so gradients with respect to them are available)."""
+
+    body_keypoints: Array = eqx.field(default=1.0, converter=_as_weight)
+    """Per body keypoint, per body-crop pixel squared."""
+    hand_keypoints: Array = eqx.field(default=1.0, converter=_as_weight)
+    """Per hand keypoint, per body-crop pixel squared."""
+    robust_scale: Array = eqx.field(default=8.0, converter=_as_weight)
+    """Geman-McClure sigma, body-crop pixels: errors well above it count little."""
+    body_pose: Array = eqx.field(default=100.0, converter=_as_weight)
+    """Closeness of the global orientation and body pose (wrists excluded) to the body module, per rad^2."""
+    hand_pose: Array = eqx.field(default=10.0, converter=_as_weight)
+    """Closeness of the finger poses to the hand modules, per rad^2."""
+    hand_orient: Array = eqx.field(default=100.0, converter=_as_weight)
+    """Closeness of the wrists' global orientation to the hand modules' (squared Frobenius distance)."""
+    shape: Array = eqx.field(default=10.0, converter=_as_weight)
+    """Closeness of the betas to the body module's."""
+    shape_regularizer: Array = eqx.field(default=1.0, converter=_as_weight)
+    """Pull of the betas toward the mean shape (zero)."""
+    joint_limits: Array = eqx.field(default=1.0e4, converter=_as_weight)
+    """Per rad^2 beyond a joint limit."""
+
+
+class KeypointObservation(NamedTuple):
+    """The 2D keypoints of one person in one frame."""
+
+    points: Float[Array, "K 2"]
+    """`(x, y)` original-image pixels, in the keypoint set's order."""
+    confidence: Float[Array, "K"]
+    """Detector confidence in [0, 1]; 0 marks a missing keypoint (its point is then ignored)."""
+    crop: CropInfo
+    """The body crop (`preprocess.body_crop`): the body camera's pixels in the image."""
+
+
+def _rad(deg: float) -> float:
+    return float(np.deg2rad(deg))
+
+
+def _finger_limits() -> list[tuple[int, int, float, float]]:
+    rows = []
+    for side, joints in (("left", skeleton.LEFT_HAND_JOINTS), ("right", skeleton.RIGHT_HAND_JOINTS)):
+        sign = 1.0 if side == "right" else -1.0  # right fingers curl about +z, left (mirrored) about -z
+        for joint in joints[:12]:  # index, middle, pinky, ring (the thumbs are left free)
+            lo, hi = -_rad(25.0), _rad(110.0)
+            rows.append((joint, 2, lo, hi) if sign > 0 else (joint, 2, -hi, -lo))
+    return rows
+
+
+JOINT_LIMITS: tuple[tuple[int, int, float, float], ...] = (
+    (skeleton.JOINT_NAMES.index("left_knee"), 0, -_rad(5.0), _rad(160.0)),
+    (skeleton.JOINT_NAMES.index("right_knee"), 0, -_rad(5.0), _rad(160.0)),
+    (skeleton.JOINT_NAMES.index("left_elbow"), 1, -_rad(160.0), _rad(5.0)),
+    (skeleton.JOINT_NAMES.index("right_elbow"), 1, -_rad(5.0), _rad(160.0)),
+    *_finger_limits(),
+)
+"""`(joint, axis-angle component, lower, upper)` radians, on the full pose (mean hand included)."""
+
+
+def geman_mcclure(errors: Float[Array, "K 2"], scale: Float[Array, ""]) -> Float[Array, "K 2"]:
+    """Residual form of the Geman-McClure penalty: `e sigma / sqrt(|e|^2 + sigma^2)` per 2D error.
+
+    Its squared norm is `sigma^2 |e|^2 / (|e|^2 + sigma^2)`: |e|^2 for small errors, at most sigma^2.
+    Smooth everywhere (no square root of |e| alone), so the gradient is finite at zero error.
+    """
+    squared = jnp.sum(errors * errors, axis=-1, keepdims=True)
+    return errors * (scale / jnp.sqrt(squared + scale * scale))
+
+
+def safe_sqrt(x: Array) -> Array:
+    """sqrt with a zero (not infinite) derivative at 0, for weights that switch a term off."""
+    positive = x > 0
+    return jnp.where(positive, jnp.sqrt(jnp.where(positive, x, 1.0)), 0.0)
+
+
+def sanitize_observation(observation: KeypointObservation) -> tuple[Array, Array]:
+    """Points with missing or non-finite entries zeroed, and their confidences set to 0."""
+    points = jnp.asarray(observation.points)
+    conf = jnp.asarray(observation.confidence)
+    ok = jnp.all(jnp.isfinite(points), axis=-1) & jnp.isfinite(conf) & (conf > 0)
+    return jnp.where(ok[:, None], points, 0.0), jnp.where(ok, jnp.clip(conf, 0.0, 1.0), 0.0)
+
+
+def keypoint_weights(weights: FitWeights, keypoints: KeypointSet, conf: Float[Array, "K"]) -> Float[Array, "K"]:
+    """Per-keypoint weight `w_part * t_k * c_k` of the 2D term."""
+    hand = keypoints.part_mask("left_hand") | keypoints.part_mask("right_hand")
+    part = jnp.where(jnp.asarray(hand), weights.hand_keypoints, weights.body_keypoints)
+    return part * jnp.asarray(keypoints.weight_array, conf.dtype) * conf
+
+
+def reprojection_errors(
+    joints: Float[Array, "K 3"], camera: Float[Array, "3"], observation: KeypointObservation
+) -> Float[Array, "K 2"]:
+    """`Pi(c, J) - x` in body-crop pixels for the model keypoints `joints` (keypoint-set order)."""
+    points, _ = sanitize_observation(observation)
+    return project_body_weak_perspective(joints, camera) - image_to_crop(points, observation.crop)
+
+
+def mean_reprojection_px(
+    joints: Float[Array, "K 3"], camera: Float[Array, "3"], observation: KeypointObservation,
+    keypoints: KeypointSet,
+) -> Float[Array, ""]:
+    """Mean 2D error in original-image pixels over the observed, mapped keypoints (0 if none)."""
+    _, conf = sanitize_observation(observation)
+    used = (conf > 0) & jnp.asarray(keypoints.weight_array > 0)
+    err = jnp.linalg.norm(reprojection_errors(joints, camera, observation), axis=-1) / observation.crop.scale_ratio
+    count = jnp.sum(used)
+    return jnp.where(count > 0, jnp.sum(jnp.where(used, err, 0.0)) / jnp.maximum(count, 1), 0.0)
+
+
+def joint_limit_residuals(full_pose: Float[Array, "55 3"]) -> Float[Array, "L"]:
+    """`relu(lo - a) + relu(a - hi)` for each `JOINT_LIMITS` row."""
+    joints = np.array([r[0] for r in JOINT_LIMITS])
+    comps = np.array([r[1] for r in JOINT_LIMITS])
+    lo = jnp.asarray([r[2] for r in JOINT_LIMITS], full_pose.dtype)
+    hi = jnp.asarray([r[3] for r in JOINT_LIMITS], full_pose.dtype)
+    a = full_pose[joints, comps]
+    return jax.nn.relu(lo - a) + jax.nn.relu(a - hi)
+

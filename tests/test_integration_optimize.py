@@ -1,0 +1,173 @@
+"""The optimisation integration (paper eq. 9): recovery on synthetic truth, robustness, gradients.
+
+One static configuration and one clip shape are compiled once for the module (the LM program takes
+~1 minute to compile here); every test reuses it (new data, new weights) unless it tests a switch.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import fmocap_jax as fj
+from fmocap_jax.integration import (
+    FitConfig,
+    FitWeights,
+    KeypointObservation,
+    copy_and_paste,
+    fit_whole_body,
+    fit_whole_body_frames,
+    optimize_integration,
+    synthetic_clip,
+    wrist_global_error_deg,
+)
+
+FRAMES = 6
+
+
+@pytest.fixture(scope="module", autouse=True)
+def float32():
+    """The fit runs in float32 (its intended precision); the suite's default is x64."""
+    with jax.enable_x64(False):
+        yield
+
+
+@pytest.fixture(scope="module")
+def model(embedded_model_path, float32):
+    return fj.load_smplx(embedded_model_path)
+
+
+def _paste(model, clip, hands_present=None):
+    hands = clip.hands_present if hands_present is None else hands_present
+    prior = jax.vmap(lambda b, l, r, h: copy_and_paste(model, b, l, r, h))(clip.body, clip.left_hand,
+                                                                            clip.right_hand, hands)
+    init = jax.vmap(lambda b, l, r, h: copy_and_paste(model, b, l, r, h, convert_wrists=False))(
+        clip.body, clip.left_hand, clip.right_hand, hands)
+    return prior, init
+
+
+@pytest.fixture(scope="module")
+def clip(model):
+    return synthetic_clip(model, jax.random.PRNGKey(3), FRAMES)
+
+
+@pytest.fixture(scope="module")
+def fitted(model, clip):
+    prior, init = _paste(model, clip)
+    return prior, init, fit_whole_body_frames(model, FitConfig(), prior, init, clip.observation)
+
+
+def test_recovery_halves_reprojection_and_wrist_errors(clip, fitted):
+    prior, init, result = fitted
+    assert np.all(np.asarray(result.num_steps) == 20)
+    reproj_init, reproj_final = np.asarray(result.reproj_px_init), np.asarray(result.reproj_px_final)
+    wrist_init = np.asarray(jax.vmap(wrist_global_error_deg)(init.params, clip.truth.params))
+    wrist_final = np.asarray(jax.vmap(wrist_global_error_deg)(result.whole_body.params, clip.truth.params))
+    # Regressor-like start: ~15 degrees per joint, wrists 30 degrees off; 2 px keypoint noise.
+    assert reproj_init.mean() > 10.0 and wrist_init.mean() > 20.0
+    assert reproj_final.mean() <= 0.5 * reproj_init.mean(), (reproj_init, reproj_final)
+    assert wrist_final.mean() <= 0.5 * wrist_init.mean(), (wrist_init, wrist_final)
+    assert np.all(reproj_final < reproj_init)
+    assert np.all(np.asarray(result.cost_final) < np.asarray(result.cost_init))
+    # The fit lands near the keypoints' noise level (2 px), not just below the start.
+    assert reproj_final.mean() < 5.0
+
+
+def test_fit_keeps_hands_used_and_is_finite(fitted):
+    prior, _, result = fitted
+    for leaf in jax.tree.leaves(result):
+        assert np.all(np.isfinite(np.asarray(leaf, float)))
+    np.testing.assert_array_equal(np.asarray(result.whole_body.hands_used), np.asarray(prior.hands_used))
+
+
+def test_new_clip_and_new_weights_do_not_recompile(model, clip, fitted):
+    fit_whole_body_frames(model, FitConfig(), *fitted[:2], clip.observation)  # warm (already compiled)
+    before = fit_whole_body_frames._cache_size()
+    other = synthetic_clip(model, jax.random.PRNGKey(11), FRAMES)
+    prior, init = _paste(model, other)
+    weights = FitWeights(body_pose=30.0, hand_orient=5.0, robust_scale=20.0, joint_limits=1e3)
+    result = fit_whole_body_frames(model, FitConfig(weights=weights), prior, init, other.observation)
+    assert fit_whole_body_frames._cache_size() == before
+    assert np.all(np.isfinite(np.asarray(result.reproj_px_final)))
+    # ...and a weight change changes the answer (the weights are really traced, not baked in).
+    default = fit_whole_body_frames(model, FitConfig(), prior, init, other.observation)
+    assert not np.allclose(np.asarray(result.whole_body.params.body_pose),
+                           np.asarray(default.whole_body.params.body_pose))
+
+
+def test_missing_keypoints_missing_hands_and_empty_frames_stay_finite(model, clip):
+    obs = clip.observation
+    conf = np.asarray(obs.confidence).copy()
+    points = np.asarray(obs.points).copy()
+    conf[0] = 0.0  # frame 0: no keypoints at all
+    points[1, :10] = np.nan  # frame 1: detector NaNs (with confidence 1)
+    conf[2, 25:] = 0.0  # frame 2: no hand keypoints
+    conf[3, ::3] = 0.0  # frame 3: a third of the keypoints missing
+    points[4] = 1e7  # frame 4: absurd outliers everywhere
+    observation = obs._replace(points=jnp.asarray(points), confidence=jnp.asarray(conf))
+    hands = np.ones((FRAMES, 2), bool)
+    hands[2] = False  # frame 2: neither hand found
+    hands[5, 0] = False  # frame 5: no left hand
+    prior, init = _paste(model, clip, jnp.asarray(hands))
+    result = fit_whole_body_frames(model, FitConfig(), prior, init, observation)
+    for leaf in jax.tree.leaves(result):
+        assert np.all(np.isfinite(np.asarray(leaf, float)))
+    assert float(result.reproj_px_init[0]) == 0.0 == float(result.reproj_px_final[0])
+    # With nothing observed the prior alone holds the pose: the body stays at the body module's.
+    np.testing.assert_allclose(np.asarray(result.whole_body.params.body_pose[0])[:19],
+                               np.asarray(prior.params.body_pose[0])[:19], atol=1e-3)
+    np.testing.assert_array_equal(np.asarray(result.whole_body.hands_used), hands)
+    # Missing hands keep the mean fingers.
+    np.testing.assert_allclose(np.asarray(result.whole_body.params.left_hand_pose[2]), 0.0, atol=1e-6)
+    # Frame 3 (a third missing) still recovers.
+    assert float(result.reproj_px_final[3]) < 0.5 * float(result.reproj_px_init[3])
+
+
+def test_optimize_integration_equals_the_two_step_form(model, clip, fitted):
+    frame = jax.tree.map(lambda x: x[0], clip)
+    prior, init, batched = fitted
+    one = optimize_integration(model, FitConfig(), frame.body, frame.left_hand, frame.right_hand,
+                               frame.hands_present, frame.observation)
+    np.testing.assert_allclose(np.asarray(one.whole_body.params.body_pose),
+                               np.asarray(batched.whole_body.params.body_pose[0]), atol=2e-4)
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="hand_pose_dims"):
+        FitConfig(hand_pose_dims=46)
+    with pytest.raises(ValueError, match="adjoint"):
+        FitConfig(adjoint="magic")
+
+
+def test_wrong_keypoint_count_is_a_clear_error(model, clip):
+    frame = jax.tree.map(lambda x: x[0], clip)
+    prior, init = _paste(model, jax.tree.map(lambda x: x[:1], clip))
+    prior, init = jax.tree.map(lambda x: x[0], (prior, init))
+    bad = KeypointObservation(points=jnp.zeros((10, 2)), confidence=jnp.ones(10), crop=frame.observation.crop)
+    with pytest.raises(ValueError, match="67 keypoints"):
+        fit_whole_body(model, FitConfig(), prior, init, bad)
+
+
+def test_gradient_with_respect_to_a_weight(model, clip):
+    """d(solution)/d(weight) by the implicit adjoint: finite, and of the finite difference's sign and size.
+
+    (The unrolled adjoint is not tested here: its reverse pass through 20 LM steps takes ~3 minutes.)"""
+    adjoint = "implicit"
+    frame = jax.tree.map(lambda x: x[:1], clip)
+    prior, init = jax.tree.map(lambda x: x[0], _paste(model, frame))
+    observation = jax.tree.map(lambda x: x[0], frame.observation)
+
+    def wrist_after_fit(hand_orient_weight):
+        config = FitConfig(weights=FitWeights(hand_orient=hand_orient_weight), adjoint=adjoint)
+        result = fit_whole_body(model, config, prior, init, observation)
+        return jnp.sum(result.whole_body.params.body_pose[20])
+
+    w = 100.0
+    grad = float(jax.grad(wrist_after_fit)(w))
+    assert np.isfinite(grad)
+    h = 10.0
+    fd = (float(wrist_after_fit(w + h)) - float(wrist_after_fit(w - h))) / (2 * h)
+    # The implicit-function derivative is exact at a minimum; after 20 steps: the right sign and size.
+    assert np.sign(grad) == np.sign(fd) and abs(fd) / 10 <= abs(grad) <= 10 * abs(fd), (grad, fd)
