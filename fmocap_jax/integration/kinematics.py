@@ -18,7 +18,7 @@ Jacobian has a closed form that costs about as much as one forward pass:
 `keypoints_jacobian` returns the points and both Jacobian blocks; `fitting_keypoints` wraps the
 points in a `jax.custom_jvp` whose tangent is the Jacobian product, so every JAX transformation
 (LM's linearisation, vmap, reverse mode for implicit or unrolled gradients) sees the closed form.
-Tested against `jax.jacfwd` of the plain forward pass (`tests/test_integration_kinematics.py`).
+Tested against `jax.jacfwd` of the plain forward pass (`tests/test_integration_geometry.py`).
 Only skeleton and vertex joints (ids < 76) are supported; face landmarks are not fitted. The model's
 arrays are constants here: tangents with respect to the model are ignored.
 """
