@@ -24,21 +24,12 @@ import jax.numpy as jnp
 import optax
 from jaxtyping import Array, Bool, Float
 
-from ..body_model import SmplxModel, full_pose, shape_coefficients
+from ..body_model import SmplxModel
 from ..regressor_outputs import BodyPrediction, HandPrediction
 from ..regressors import BodyRegressor, body_regressor_single
 from .copy_paste import WholeBody, copy_and_paste
 from .keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
-from .kinematics import fitting_keypoints
-from .objective import (
-    FitWeights,
-    KeypointObservation,
-    geman_mcclure,
-    keypoint_weights,
-    reprojection_errors,
-    safe_sqrt,
-    sanitize_observation,
-)
+from .objective import FitWeights, KeypointObservation, keypoint_residuals
 
 __all__ = ["ExemplarConfig", "ExemplarResult", "exemplar_fine_tune"]
 
@@ -74,13 +65,8 @@ def _whole_body(model, net, image, left_hand, right_hand, hands_present) -> Whol
 def _loss(model, config: ExemplarConfig, net, image, left_hand, right_hand, hands_present, observation):
     w = config.weights
     whole = _whole_body(model, net, image, left_hand, right_hand, hands_present)
-    params = whole.params
-    joints = fitting_keypoints(model, full_pose(model, params), shape_coefficients(params),
-                               tuple(config.keypoints.model_joint_ids))
-    errors = geman_mcclure(reprojection_errors(joints, whole.camera, observation), w.robust_scale)
-    _, conf = sanitize_observation(observation)
-    r2d = safe_sqrt(keypoint_weights(w, config.keypoints, conf))[:, None] * errors
-    return 0.5 * (jnp.sum(r2d * r2d) + w.shape_regularizer * jnp.sum(params.betas * params.betas))
+    r2d = keypoint_residuals(model, whole.params, whole.camera, observation, w, config.keypoints)
+    return 0.5 * (jnp.sum(r2d * r2d) + w.shape_regularizer * jnp.sum(whole.params.betas * whole.params.betas))
 
 
 _FROZEN = ("running_mean", "running_var", "init_pose", "init_shape", "init_cam")

@@ -44,8 +44,10 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from .. import skeleton
+from ..body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
 from ..camera import CropInfo, image_to_crop, project_body_weak_perspective
 from .keypoints import KeypointSet
+from .kinematics import fitting_keypoints
 
 __all__ = [
     "FitWeights",
@@ -53,6 +55,7 @@ __all__ = [
     "KeypointObservation",
     "geman_mcclure",
     "joint_limit_residuals",
+    "keypoint_residuals",
     "keypoint_weights",
     "mean_reprojection_px",
     "reprojection_errors",
@@ -184,3 +187,21 @@ def joint_limit_residuals(full_pose: Float[Array, "55 3"]) -> Float[Array, "L"]:
     a = full_pose[joints, comps]
     return jax.nn.relu(lo - a) + jax.nn.relu(a - hi)
 
+
+
+def keypoint_residuals(
+    model: SmplxModel, params: SmplxParams, camera: Float[Array, "3"], observation: KeypointObservation,
+    weights: FitWeights, keypoints: KeypointSet, robust: bool = True,
+) -> Float[Array, "K 2"]:
+    """F_2d as residuals: `sqrt(w_part t_k c_k) rho(Pi(c, J_k) - x_k)` per keypoint (body-crop pixels).
+
+    The model keypoints come from `kinematics.fitting_keypoints` (closed-form Jacobian); `robust`
+    (static) selects Geman-McClure, else plain errors.
+    """
+    joints = fitting_keypoints(model, full_pose(model, params), shape_coefficients(params),
+                               tuple(keypoints.model_joint_ids))
+    errors = reprojection_errors(joints, camera, observation)
+    if robust:
+        errors = geman_mcclure(errors, weights.robust_scale)
+    _, conf = sanitize_observation(observation)
+    return safe_sqrt(keypoint_weights(weights, keypoints, conf))[:, None] * errors

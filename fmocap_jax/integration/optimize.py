@@ -26,7 +26,6 @@ Written for one frame; `fit_whole_body_frames` is the jit-compiled vmap over fra
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import equinox as eqx
@@ -40,22 +39,18 @@ from jaxtyping import Array, Bool, Float, Int
 from .. import skeleton
 from ..body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
 from ..regressor_outputs import BodyPrediction, HandPrediction
-from ..rotation import axis_angle_to_matrix
 from .copy_paste import HAND_ORDER, WholeBody, copy_and_paste
 from .keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
-from .kinematics import fitting_keypoints, keypoints_3d
+from .kinematics import keypoints_3d
 from .objective import (
     FitWeights,
     KeypointObservation,
-    geman_mcclure,
     joint_limit_residuals,
-    keypoint_weights,
+    keypoint_residuals,
     mean_reprojection_px,
-    reprojection_errors,
     safe_sqrt,
-    sanitize_observation,
 )
-from .wrist import WRIST_JOINT, wrist_local_to_global
+from .wrist import WRIST_JOINT, wrist_global_rotmats
 
 __all__ = ["FitConfig", "FitResult", "FitVariables", "LM_STEPS", "fit_whole_body", "fit_whole_body_frames",
            "optimize_integration"]
@@ -128,16 +123,6 @@ def _hand_basis(model: SmplxModel, side: str, dims: int, dtype) -> Array:
     return components[:dims].astype(dtype)
 
 
-def _body_rotmats(params: SmplxParams) -> Array:
-    return jax.vmap(axis_angle_to_matrix)(jnp.concatenate([params.global_orient[None], params.body_pose]))
-
-
-def _wrist_globals(params: SmplxParams) -> Array:
-    """(2, 3, 3) global rotations of the left and right wrists."""
-    rotmats = _body_rotmats(params)
-    return jnp.stack([wrist_local_to_global(rotmats, rotmats[WRIST_JOINT[s]], s) for s in HAND_ORDER])
-
-
 class _Problem(NamedTuple):
     """Everything the residuals need besides the variables (traced)."""
 
@@ -163,12 +148,8 @@ def _residuals(y: FitVariables, problem: _Problem, config: FitConfig):
     model, prior = problem.model, problem.prior
     params = _unpack(problem, y, config.fit_shape)
     pose = full_pose(model, params)
-    joints = fitting_keypoints(model, pose, shape_coefficients(params), tuple(config.keypoints.model_joint_ids))
-    errors = reprojection_errors(joints, y.camera, problem.observation)
-    if config.robust:
-        errors = geman_mcclure(errors, w.robust_scale)
-    _, conf = sanitize_observation(problem.observation)
-    residuals = {"keypoints": safe_sqrt(keypoint_weights(w, config.keypoints, conf))[:, None] * errors}
+    residuals = {"keypoints": keypoint_residuals(model, params, y.camera, problem.observation, w,
+                                                 config.keypoints, config.robust)}
 
     keep = np.array([r for r in range(skeleton.NUM_BODY_JOINTS) if r not in _WRIST_ROWS])
     body = jnp.concatenate([y.global_orient[None], y.body_pose[keep]])
@@ -182,8 +163,8 @@ def _residuals(y: FitVariables, problem: _Problem, config: FitConfig):
         residuals["hand_pose"] = safe_sqrt(w.hand_pose) * (z + jnp.einsum("hp,hkp->hk", start, problem.bases))
 
     if config.hand_orient:
-        present = jnp.asarray(prior.hands_used, errors.dtype)[:, None, None]
-        residuals["hand_orient"] = safe_sqrt(w.hand_orient) * present * (_wrist_globals(params) - problem.target_wrists)
+        present = jnp.asarray(prior.hands_used, pose.dtype)[:, None, None]
+        residuals["hand_orient"] = safe_sqrt(w.hand_orient) * present * (wrist_global_rotmats(params) - problem.target_wrists)
 
     if config.fit_shape:
         total = w.shape + w.shape_regularizer
@@ -230,7 +211,7 @@ def fit_whole_body(
     dtype = init.params.body_pose.dtype
     dims = config.hand_pose_dims
     bases = jnp.stack([_hand_basis(model, s, dims, dtype) for s in HAND_ORDER]).reshape(2, dims, _NUM_HAND_POSE)
-    problem = _Problem(model, config.weights, init, prior, observation, bases, _wrist_globals(prior.params))
+    problem = _Problem(model, config.weights, init, prior, observation, bases, wrist_global_rotmats(prior.params))
     y0 = FitVariables(init.params.global_orient, init.params.body_pose, jnp.zeros(dims, dtype),
                       jnp.zeros(dims, dtype), init.params.betas, init.camera)
 

@@ -27,7 +27,7 @@ from .copy_paste import HAND_ORDER, WholeBody
 from .keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
 from .kinematics import keypoints_3d
 from .objective import KeypointObservation
-from .wrist import WRIST_JOINT, wrist_local_to_global
+from .wrist import WRIST_JOINT, wrist_global_rotmats
 
 __all__ = ["SyntheticClip", "synthetic_clip", "wrist_global_error_deg"]
 
@@ -105,10 +105,10 @@ def _frame(model, keypoints: KeypointSet, key, dtype, noise_px, joint_error_deg,
     body = BodyPrediction(rotmats=rotmats, betas=betas[:10] if betas.shape[0] >= 10 else betas,
                           camera=camera + cam_noise)
 
-    truth_rotmats = jax.vmap(axis_angle_to_matrix)(jnp.concatenate([truth.global_orient[None], truth.body_pose]))
+    truth_wrists = wrist_global_rotmats(truth)
     hands = []
     for i, side in enumerate(HAND_ORDER):
-        wrist_global = wrist_local_to_global(truth_rotmats, truth_rotmats[WRIST_JOINT[side]], side)
+        wrist_global = truth_wrists[i]
         orient = _perturb(keys[8], matrix_to_axis_angle(wrist_global)[None], hand_orient_error_deg)[0]
         fingers = truth.left_hand_pose if side == "left" else truth.right_hand_pose
         fingers = _perturb(jax.random.fold_in(keys[9], i), fingers, finger_error_deg)
@@ -141,9 +141,6 @@ def synthetic_clip(
 
 def wrist_global_error_deg(estimate: SmplxParams, truth: SmplxParams) -> Float[Array, "2"]:
     """Angle (degrees) between estimated and true global wrist rotations, left and right, one frame."""
-    def globals_(p: SmplxParams):
-        rotmats = jax.vmap(axis_angle_to_matrix)(jnp.concatenate([p.global_orient[None], p.body_pose]))
-        return jnp.stack([wrist_local_to_global(rotmats, rotmats[WRIST_JOINT[s]], s) for s in HAND_ORDER])
-    relative = jnp.einsum("hji,hjk->hik", globals_(truth), globals_(estimate))
+    relative = jnp.einsum("hji,hjk->hik", wrist_global_rotmats(truth), wrist_global_rotmats(estimate))
     cos = jnp.clip((jnp.trace(relative, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
     return jnp.rad2deg(jnp.arccos(cos))

@@ -33,8 +33,11 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .. import skeleton
+from ..body_model import SmplxParams
+from ..rotation import axis_angle_to_matrix
 
-__all__ = ["WRIST_JOINT", "wrist_global_to_local", "wrist_local_to_global", "wrist_parent_global"]
+__all__ = ["WRIST_JOINT", "body_rotmats", "wrist_global_rotmats", "wrist_global_to_local", "wrist_local_to_global",
+           "wrist_parent_global"]
 
 WRIST_JOINT = {"left": skeleton.LEFT_WRIST, "right": skeleton.RIGHT_WRIST}
 """SMPL-X joint index of each wrist (20 left, 21 right)."""
@@ -103,3 +106,14 @@ def wrist_local_to_global(
     _check(body_rotmats, wrist_local_rotmat, side)
     parent = wrist_parent_global(body_rotmats, side)
     return jnp.matmul(parent, wrist_local_rotmat, precision=jax.lax.Precision.HIGHEST)
+
+
+def body_rotmats(params: SmplxParams) -> Float[Array, "22 3 3"]:
+    """The global orientation and the 21 body joints' local rotations of one body, as matrices."""
+    return jax.vmap(axis_angle_to_matrix)(jnp.concatenate([params.global_orient[None], params.body_pose]))
+
+
+def wrist_global_rotmats(params: SmplxParams) -> Float[Array, "2 3 3"]:
+    """Global rotations of the left and right wrists of one body (forward kinematics of the chain)."""
+    rotmats = body_rotmats(params)
+    return jnp.stack([wrist_local_to_global(rotmats, rotmats[WRIST_JOINT[s]], s) for s in ("left", "right")])
