@@ -10,8 +10,8 @@ weights (the paper's per-frame, independent fine-tuning). Batch norm uses the ru
 (inference mode) throughout.
 
 Selectable as the prior of the optimisation integration: `exemplar_fine_tune` gives the frame's
-whole body directly; `optimize_integration` with its output as prior and initialisation
-then refines the wrists and fingers with the regressor prior.
+whole body directly; passing it to `fit_whole_body` as the prior (and, with the body's wrists, as the
+initialisation) then refines the wrists and fingers against the regressor-style prior.
 """
 
 from __future__ import annotations

@@ -103,10 +103,6 @@ def keypoints_3d(
     return jnp.concatenate([posed, vertices])[_layout(joint_ids)]
 
 
-def _cross(a, b):
-    return jnp.cross(a, b)
-
-
 def keypoints_jacobian(
     model: SmplxModel, full_pose: Float[Array, "55 3"], coeffs: Float[Array, "S"], joint_ids: tuple[int, ...]
 ) -> tuple[Float[Array, "K 3"], Float[Array, "K 3 55 3"], Float[Array, "K 3 S"]]:
@@ -136,7 +132,7 @@ def keypoints_jacobian(
 
     # Skeleton joints: a_jc x (p_k - p_j) for j strictly above k.
     rel = posed[:, None, :] - posed[None, :, :]  # (k, j, 3)
-    d_skel = _cross(omega[None], rel[:, :, None, :]) * jnp.asarray(strict.T)[:, :, None, None]  # (k, j, c, 3)
+    d_skel = jnp.cross(omega[None], rel[:, :, None, :]) * jnp.asarray(strict.T)[:, :, None, None]  # (k, j, c, 3)
 
     # Vertex joints.
     skin_joints, skin_weights = model.keypoint_skin_joints[rows], model.keypoint_skin_weights[rows]
@@ -145,7 +141,7 @@ def keypoints_jacobian(
     w_anc = skin_weights[:, :, None] * jnp.asarray(anc.T)[skin_joints]  # (v, slots, j)
     lever = (jnp.einsum("vkj,vkx->vjx", w_anc, slot_points, precision=_HI)
              - jnp.sum(w_anc, axis=1)[:, :, None] * posed[None])  # (v, j, 3)
-    d_vert = _cross(omega[None], lever[:, :, None, :])  # (v, j, c, 3)
+    d_vert = jnp.cross(omega[None], lever[:, :, None, :])  # (v, j, c, 3)
     blend_rot = jnp.einsum("vk,vkxy->vxy", skin_weights, world_rot[skin_joints], precision=_HI)
     num_nonroot = len(parents) - 1
     posedirs = model.keypoint_posedirs[:, rows].reshape(num_nonroot, 9, len(rows), 3)
