@@ -51,7 +51,6 @@ NUM_HAND_BETAS = 10
 HAND_VECTOR_SIZE = 3 + 3 + 3 * skeleton.NUM_HAND_JOINTS + NUM_HAND_BETAS  # 61
 """FrankMocap's hand regressor output: camera (3), wrist (3), fingers (45), betas (10)."""
 
-_WRIST = {"right": skeleton.RIGHT_WRIST, "left": skeleton.LEFT_WRIST}
 _FINGER_JOINTS = {"right": skeleton.RIGHT_HAND_JOINTS, "left": skeleton.LEFT_HAND_JOINTS}
 _OPENPOSE_JOINTS = {"right": skeleton.RIGHT_HAND_OPENPOSE_JOINTS, "left": skeleton.LEFT_HAND_OPENPOSE_JOINTS}
 MIRROR_AXIS_ANGLE_SIGNS = np.array([1.0, -1.0, -1.0])
@@ -66,7 +65,7 @@ def _check_side(side: str) -> str:
 
 def hand_skeleton_joints(side: str) -> tuple[int, ...]:
     """The 16 skeleton joints of one hand: the wrist, then the 15 finger joints in model order."""
-    return (_WRIST[_check_side(side)], *_FINGER_JOINTS[side])
+    return (skeleton.WRIST_JOINTS[_check_side(side)], *_FINGER_JOINTS[side])
 
 
 class HandModel(eqx.Module):
@@ -85,7 +84,7 @@ class HandModel(eqx.Module):
     @property
     def wrist_joint(self) -> int:
         """SMPL-X joint of this side's wrist (21 right, 20 left)."""
-        return _WRIST[self.side]
+        return skeleton.WRIST_JOINTS[self.side]
 
     @property
     def origin_joint(self) -> int:

@@ -40,6 +40,8 @@ JAW_JOINT, LEFT_EYE_JOINT, RIGHT_EYE_JOINT = 22, 23, 24
 LEFT_HAND_JOINTS = tuple(range(25, 40))
 RIGHT_HAND_JOINTS = tuple(range(40, 55))
 LEFT_WRIST, RIGHT_WRIST = 20, 21
+WRIST_JOINTS = {"left": LEFT_WRIST, "right": RIGHT_WRIST}
+"""SMPL-X joint index of each wrist, by side."""
 
 VERTEX_JOINT_NAMES: tuple[str, ...] = (
     "nose", "reye", "leye", "rear", "lear",

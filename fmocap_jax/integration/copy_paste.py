@@ -25,15 +25,14 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
+from .. import skeleton
 from ..body_model import SmplxModel, SmplxParams
 from ..regressor_outputs import BodyPrediction, HandPrediction, body_prediction_to_smplx
 from ..rotation import axis_angle_to_matrix, matrix_to_axis_angle
-from .wrist import WRIST_JOINT, wrist_global_to_local
+from .wrist import wrist_global_to_local
 
-__all__ = ["HAND_ORDER", "WholeBody", "copy_and_paste"]
+__all__ = ["WholeBody", "copy_and_paste"]
 
-HAND_ORDER = ("left", "right")
-"""The order of the two hands in `hands_present` / `hands_used` and other per-hand arrays."""
 
 
 class WholeBody(NamedTuple):
@@ -49,7 +48,7 @@ class WholeBody(NamedTuple):
 
 
 def _paste_hand(body_pose, hand_pose_field, body_rotmats, hand: HandPrediction, present, side, convert):
-    wrist_row = WRIST_JOINT[side] - 1  # body_pose holds joints 1..21
+    wrist_row = skeleton.WRIST_JOINTS[side] - 1  # body_pose holds joints 1..21
     if convert:
         local = wrist_global_to_local(body_rotmats, axis_angle_to_matrix(hand.params.global_orient), side)
         wrist = jnp.where(present, matrix_to_axis_angle(local), body_pose[wrist_row])

@@ -29,20 +29,16 @@ from ..regressor_outputs import BodyPrediction, HandPrediction
 from ..regressors import BodyRegressor, body_regressor_single
 from .copy_paste import WholeBody, copy_and_paste
 from .keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
-from .objective import FitWeights, KeypointObservation, keypoint_residuals
+from .objective import FitWeights, KeypointObservation, as_weight, keypoint_residuals
 
 __all__ = ["ExemplarConfig", "ExemplarResult", "exemplar_fine_tune"]
-
-
-def _as_float(x) -> Array:
-    return jnp.asarray(x, dtype=jnp.result_type(float))
 
 
 class ExemplarConfig(eqx.Module):
     """Exemplar fine-tuning settings; `weights` and `learning_rate` are traced, the rest static."""
 
     weights: FitWeights = eqx.field(default_factory=FitWeights)
-    learning_rate: Array = eqx.field(default=5e-6, converter=_as_float)
+    learning_rate: Array = eqx.field(default=5e-6, converter=as_weight)
     """Adam's step size (EFT's setting)."""
     keypoints: KeypointSet = eqx.field(static=True, default=OPENPOSE_BODY25_HANDS)
     steps: int = eqx.field(static=True, default=20)
@@ -57,14 +53,14 @@ class ExemplarResult(NamedTuple):
     """The loss before each step and after the last."""
 
 
-def _whole_body(model, net, image, left_hand, right_hand, hands_present) -> WholeBody:
+def _predict(model, net, image, left_hand, right_hand, hands_present) -> tuple[BodyPrediction, WholeBody]:
+    """The network's body prediction and its copy-and-paste with the hands."""
     body = BodyPrediction(*body_regressor_single(net, image))
-    return copy_and_paste(model, body, left_hand, right_hand, hands_present)
+    return body, copy_and_paste(model, body, left_hand, right_hand, hands_present)
 
 
-def _loss(model, config: ExemplarConfig, net, image, left_hand, right_hand, hands_present, observation):
+def _loss(model, config: ExemplarConfig, whole: WholeBody, observation) -> Array:
     w = config.weights
-    whole = _whole_body(model, net, image, left_hand, right_hand, hands_present)
     r2d = keypoint_residuals(model, whole.params, whole.camera, observation, w, config.keypoints)
     return 0.5 * (jnp.sum(r2d * r2d) + w.shape_regularizer * jnp.sum(whole.params.betas * whole.params.betas))
 
@@ -108,8 +104,8 @@ def exemplar_fine_tune(
     optimizer = optax.adam(config.learning_rate)
 
     def loss_of(params):
-        return _loss(model, config, eqx.combine(params, static), image, left_hand, right_hand,
-                     hands_present, observation)
+        _, whole = _predict(model, eqx.combine(params, static), image, left_hand, right_hand, hands_present)
+        return _loss(model, config, whole, observation)
 
     def step(carry, _):
         params, opt_state = carry
@@ -118,8 +114,6 @@ def exemplar_fine_tune(
         return (optax.apply_updates(params, updates), opt_state), loss
 
     (params, _), losses = jax.lax.scan(step, (trainable, optimizer.init(trainable)), None, length=config.steps)
-    tuned = eqx.combine(params, static)
-    final_loss = loss_of(params)
-    whole = _whole_body(model, tuned, image, left_hand, right_hand, hands_present)
-    body = BodyPrediction(*body_regressor_single(tuned, image))
+    body, whole = _predict(model, eqx.combine(params, static), image, left_hand, right_hand, hands_present)
+    final_loss = _loss(model, config, whole, observation)
     return ExemplarResult(whole_body=whole, body=body, losses=jnp.concatenate([losses, final_loss[None]]))

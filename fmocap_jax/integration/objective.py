@@ -53,6 +53,7 @@ __all__ = [
     "FitWeights",
     "JOINT_LIMITS",
     "KeypointObservation",
+    "as_weight",
     "geman_mcclure",
     "joint_limit_residuals",
     "keypoint_residuals",
@@ -64,7 +65,8 @@ __all__ = [
 ]
 
 
-def _as_weight(x) -> Array:
+def as_weight(x) -> Array:
+    """A traced float leaf of the default float dtype (the converter of every weight field)."""
     return jnp.asarray(x, dtype=jnp.result_type(float))
 
 
@@ -72,23 +74,23 @@ class FitWeights(eqx.Module):
     """The objective's weights: array leaves (traced under jit, so changing one never recompiles;
     differentiable, so gradients with respect to them are available)."""
 
-    body_keypoints: Array = eqx.field(default=1.0, converter=_as_weight)
+    body_keypoints: Array = eqx.field(default=1.0, converter=as_weight)
     """Per body keypoint, per body-crop pixel squared."""
-    hand_keypoints: Array = eqx.field(default=1.0, converter=_as_weight)
+    hand_keypoints: Array = eqx.field(default=1.0, converter=as_weight)
     """Per hand keypoint, per body-crop pixel squared."""
-    robust_scale: Array = eqx.field(default=8.0, converter=_as_weight)
+    robust_scale: Array = eqx.field(default=8.0, converter=as_weight)
     """Geman-McClure sigma, body-crop pixels: errors well above it count little."""
-    body_pose: Array = eqx.field(default=100.0, converter=_as_weight)
+    body_pose: Array = eqx.field(default=100.0, converter=as_weight)
     """Closeness of the global orientation and body pose (wrists excluded) to the body module, per rad^2."""
-    hand_pose: Array = eqx.field(default=10.0, converter=_as_weight)
+    hand_pose: Array = eqx.field(default=10.0, converter=as_weight)
     """Closeness of the finger poses to the hand modules, per rad^2."""
-    hand_orient: Array = eqx.field(default=100.0, converter=_as_weight)
+    hand_orient: Array = eqx.field(default=100.0, converter=as_weight)
     """Closeness of the wrists' global orientation to the hand modules' (squared Frobenius distance)."""
-    shape: Array = eqx.field(default=10.0, converter=_as_weight)
+    shape: Array = eqx.field(default=10.0, converter=as_weight)
     """Closeness of the betas to the body module's."""
-    shape_regularizer: Array = eqx.field(default=1.0, converter=_as_weight)
+    shape_regularizer: Array = eqx.field(default=1.0, converter=as_weight)
     """Pull of the betas toward the mean shape (zero)."""
-    joint_limits: Array = eqx.field(default=1.0e4, converter=_as_weight)
+    joint_limits: Array = eqx.field(default=1.0e4, converter=as_weight)
     """Per rad^2 beyond a joint limit."""
 
 

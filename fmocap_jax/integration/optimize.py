@@ -39,7 +39,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .. import skeleton
 from ..body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
 from ..regressor_outputs import BodyPrediction, HandPrediction
-from .copy_paste import HAND_ORDER, WholeBody, copy_and_paste
+from .copy_paste import WholeBody, copy_and_paste
 from .keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
 from .kinematics import keypoints_3d
 from .objective import (
@@ -50,7 +50,7 @@ from .objective import (
     mean_reprojection_px,
     safe_sqrt,
 )
-from .wrist import WRIST_JOINT, wrist_global_rotmats
+from .wrist import HAND_ORDER, wrist_global_rotmats
 
 __all__ = ["FitConfig", "FitResult", "FitVariables", "LM_STEPS", "fit_whole_body", "fit_whole_body_frames",
            "optimize_integration"]
@@ -59,7 +59,7 @@ LM_STEPS = 20
 """Levenberg-Marquardt steps, as in the paper ("20 iterations in all our experiments")."""
 
 _NUM_HAND_POSE = 3 * skeleton.NUM_HAND_JOINTS  # 45
-_WRIST_ROWS = tuple(WRIST_JOINT[s] - 1 for s in HAND_ORDER)  # body_pose rows of the wrists
+_WRIST_ROWS = tuple(skeleton.WRIST_JOINTS[s] - 1 for s in HAND_ORDER)  # body_pose rows of the wrists
 
 
 class FitConfig(eqx.Module):

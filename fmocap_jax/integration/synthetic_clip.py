@@ -23,11 +23,11 @@ from ..camera import CropInfo, crop_to_image, project_body_weak_perspective
 from ..hand_model import HandParams
 from ..regressor_outputs import BodyPrediction, HandPrediction
 from ..rotation import axis_angle_to_matrix, matrix_to_axis_angle
-from .copy_paste import HAND_ORDER, WholeBody
+from .copy_paste import WholeBody
 from .keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
 from .kinematics import keypoints_3d
 from .objective import KeypointObservation
-from .wrist import WRIST_JOINT, wrist_global_rotmats
+from .wrist import HAND_ORDER, wrist_global_rotmats
 
 __all__ = ["SyntheticClip", "synthetic_clip", "wrist_global_error_deg"]
 
@@ -95,7 +95,7 @@ def _frame(model, keypoints: KeypointSet, key, dtype, noise_px, joint_error_deg,
     observation = KeypointObservation(points=points, confidence=confidence.astype(dtype), crop=crop)
 
     body_pose = _perturb(keys[3], truth.body_pose, joint_error_deg)
-    wrist_rows = np.array([WRIST_JOINT[s] - 1 for s in HAND_ORDER])
+    wrist_rows = np.array([skeleton.WRIST_JOINTS[s] - 1 for s in HAND_ORDER])
     body_pose = body_pose.at[wrist_rows].set(_perturb(keys[4], truth.body_pose[wrist_rows], wrist_error_deg))
     global_orient = _perturb(keys[5], truth.global_orient[None], min(joint_error_deg, 5.0))[0]
     rotmats = jax.vmap(axis_angle_to_matrix)(jnp.concatenate([global_orient[None], body_pose]))

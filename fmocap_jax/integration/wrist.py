@@ -36,17 +36,17 @@ from .. import skeleton
 from ..body_model import SmplxParams
 from ..rotation import axis_angle_to_matrix
 
-__all__ = ["WRIST_JOINT", "body_rotmats", "wrist_global_rotmats", "wrist_global_to_local", "wrist_local_to_global",
+__all__ = ["HAND_ORDER", "body_rotmats", "wrist_global_rotmats", "wrist_global_to_local", "wrist_local_to_global",
            "wrist_parent_global"]
 
-WRIST_JOINT = {"left": skeleton.LEFT_WRIST, "right": skeleton.RIGHT_WRIST}
-"""SMPL-X joint index of each wrist (20 left, 21 right)."""
+HAND_ORDER = ("left", "right")
+"""The order of the two hands in per-hand arrays (`hands_present`, `hands_used`, ...)."""
 
 _NUM_BODY_ROTMATS = 1 + skeleton.NUM_BODY_JOINTS  # global orientation + 21 body joints
 
 
 def _check(body_rotmats: Array, rotmat: Array, side: str) -> None:
-    if side not in WRIST_JOINT:
+    if side not in skeleton.WRIST_JOINTS:
         raise ValueError(f"side must be 'left' or 'right', got {side!r}")
     if body_rotmats.shape != (_NUM_BODY_ROTMATS, 3, 3) or rotmat.shape != (3, 3):
         raise ValueError(
@@ -63,7 +63,7 @@ def wrist_parent_global(body_rotmats: Float[Array, "22 3 3"], side: str) -> Floa
     Returns:
       (3, 3) `R0 R3 R6 R9 R13|14 R16|17 R18|19`.
     """
-    chain = skeleton.kinematic_chain(WRIST_JOINT[side])[:-1]
+    chain = skeleton.kinematic_chain(skeleton.WRIST_JOINTS[side])[:-1]
     parent = body_rotmats[chain[0]]
     for joint in chain[1:]:
         parent = jnp.matmul(parent, body_rotmats[joint], precision=jax.lax.Precision.HIGHEST)
@@ -116,4 +116,4 @@ def body_rotmats(params: SmplxParams) -> Float[Array, "22 3 3"]:
 def wrist_global_rotmats(params: SmplxParams) -> Float[Array, "2 3 3"]:
     """Global rotations of the left and right wrists of one body (forward kinematics of the chain)."""
     rotmats = body_rotmats(params)
-    return jnp.stack([wrist_local_to_global(rotmats, rotmats[WRIST_JOINT[s]], s) for s in ("left", "right")])
+    return jnp.stack([wrist_local_to_global(rotmats, rotmats[skeleton.WRIST_JOINTS[s]], s) for s in HAND_ORDER])
