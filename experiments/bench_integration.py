@@ -37,6 +37,43 @@ def _median_seconds(fn, rounds: int) -> float:
     return statistics.median(times)
 
 
+def _solver_floor(jax, model, config, prior, init, observation):
+    """The same solver on a residual that costs nothing: `A z - b` with the fit's sizes, 20 steps.
+
+    What optimistix's Levenberg-Marquardt with `lineax.Normal(Cholesky)` costs by itself here
+    (linearising, materialising the damped system, the normal equations, Cholesky, the trust-region
+    bookkeeping, vmapped over the same frames): no residual function can make the fit faster.
+    """
+    import jax.numpy as jnp
+    import lineax as lx
+    import optimistix as optx
+
+    from fmocap_jax.integration import optimize
+
+    def sizes(prior, init, observation):  # the fit's flattened variables and residuals of one frame
+        dims = config.hand_pose_dims
+        bases = jnp.zeros((2, dims, 45), init.params.betas.dtype)
+        problem = optimize._Problem(model, config.weights, init, prior, observation, bases,
+                                    optimize.wrist_global_rotmats(prior.params))
+        y = optimize.FitVariables(init.params.global_orient, init.params.body_pose, jnp.zeros(dims), jnp.zeros(dims),
+                                  init.params.betas, init.camera)
+        return optimize._residuals_and_jacobian(y, problem, config)[1]
+
+    one = jax.tree.map(lambda x: x[0], (prior, init, observation))
+    m, n = jax.eval_shape(sizes, *one).shape
+    frames = observation.points.shape[0]
+    a = jax.random.normal(jax.random.PRNGKey(1), (frames, m, n)) / n
+    b = jax.random.normal(jax.random.PRNGKey(2), (frames, m))
+    solver = optx.LevenbergMarquardt(rtol=0.0, atol=0.0, linear_solver=lx.Normal(lx.Cholesky()))
+
+    def solve(a, b):
+        fn = lambda z, ab: ab[0] @ z - ab[1]  # noqa: E731
+        return optx.least_squares(fn, solver, jnp.zeros(n), args=(a, b), max_steps=config.num_steps,
+                                  throw=False).value
+
+    return jax.jit(jax.vmap(solve)), (a, b), (n, m)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--frames", type=int, default=256)
@@ -69,6 +106,10 @@ def main() -> None:
         lambda: jax.block_until_ready(fit_whole_body_frames(model, config, prior, init, clip.observation)),
         args.rounds)
 
+    floor_fit, floor_args, (n, m) = _solver_floor(jax, model, config, prior, init, clip.observation)
+    jax.block_until_ready(floor_fit(*floor_args))
+    t_floor = _median_seconds(lambda: jax.block_until_ready(floor_fit(*floor_args)), args.rounds)
+
     wrist = jax.jit(jax.vmap(wrist_global_error_deg))
     summary = {
         "frames": args.frames,
@@ -79,6 +120,7 @@ def main() -> None:
         "reproj_px_final": round(float(np.mean(result.reproj_px_final)), 3),
         "wrist_deg_init": round(float(np.mean(wrist(init.params, clip.truth.params))), 3),
         "wrist_deg_final": round(float(np.mean(wrist(result.whole_body.params, clip.truth.params))), 3),
+        "fps_lm_floor": round(args.frames / t_floor, 2),
     }
     copy_paste_wrist = float(np.mean(wrist(prior.params, clip.truth.params)))
     print(f"jax {jax.__version__}, {args.frames} frames, hand_pose_dims={args.hand_pose_dims}, "
@@ -86,6 +128,8 @@ def main() -> None:
     print(f"{'':24s}{'ms / clip':>12s}{'frames/s':>12s}{'goal':>10s}")
     print(f"{'copy-and-paste':24s}{t_paste * 1e3:12.2f}{args.frames / t_paste:12.0f}{100000:10d}")
     print(f"{'optimisation (20 LM)':24s}{t_fit * 1e3:12.1f}{args.frames / t_fit:12.1f}{200:10d}")
+    print(f"{'LM floor (see above)':24s}{t_floor * 1e3:12.1f}{args.frames / t_floor:12.1f}"
+          f"   ({n} variables, {m} residuals; the fit runs at {t_floor / t_fit:.0%} of it)")
     print(f"reprojection (px, mean): init {summary['reproj_px_init']:.2f} -> final {summary['reproj_px_final']:.2f}")
     print(f"wrist error (deg, mean): init {summary['wrist_deg_init']:.2f}, copy-and-paste {copy_paste_wrist:.2f}, "
           f"final {summary['wrist_deg_final']:.2f}")

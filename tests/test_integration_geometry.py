@@ -22,10 +22,10 @@ import fmocap_jax
 from fmocap_jax import skeleton
 from fmocap_jax.body_model import SmplxParams, full_pose, shape_coefficients
 from fmocap_jax.hand_model import HandParams, hand_joints, make_hand_model
-from fmocap_jax.integration import copy_and_paste, wrist_global_to_local, wrist_local_to_global
+from fmocap_jax.integration import FitConfig, copy_and_paste, synthetic_clip, wrist_global_to_local, wrist_local_to_global
 from fmocap_jax.integration.keypoints import (
     KEYPOINT_PARTS, MEDIAPIPE_HOLISTIC, OPENPOSE_BODY25_HANDS, keypoint_set)
-from fmocap_jax.integration.kinematics import fitting_keypoints, keypoints_3d, keypoints_jacobian
+from fmocap_jax.integration.kinematics import fitting_keypoints, keypoints_3d, keypoints_jvp
 from fmocap_jax.regressor_outputs import BodyPrediction, HandPrediction
 from fmocap_jax.rotation import axis_angle_to_matrix, matrix_to_axis_angle
 
@@ -388,14 +388,38 @@ def _kinematics(model, params, t_pose, t_coeffs, weight, with_plain_autodiff):
     out = {
         "reference": fmocap_jax.smplx_joints(model, params)[np.asarray(IDS)],
         "points": plain(pose, coeffs),
-        "closed_form": keypoints_jacobian(model, pose, coeffs, IDS),
+        "closed_form": _closed_form_jacobian(model, pose, coeffs),
         "jacfwd": jax.jacfwd(plain, argnums=(0, 1))(pose, coeffs),
+        "wrists_jacfwd": jax.jacfwd(lambda p: _world_rotations(model, p, coeffs))(pose),
         "fit_jvp": jax.jvp(fit, (pose, coeffs), (t_pose, t_coeffs)),
         "fit_grad": jax.grad(scalar(fit), argnums=(0, 1))(pose, coeffs),
     }
     if with_plain_autodiff:
         out["plain_grad"] = jax.grad(scalar(plain), argnums=(0, 1))(pose, coeffs)
     return out
+
+
+ROTATION_JOINTS = (20, 21, 0, 54)
+
+
+def _world_rotations(model, pose, coeffs):
+    return keypoints_jvp(model, pose, coeffs, (0,), jnp.zeros((55, 3, 0), pose.dtype),
+                         jnp.zeros((coeffs.shape[0], 0), pose.dtype), ROTATION_JOINTS).rotations
+
+
+def _closed_form_jacobian(model, pose, coeffs):
+    """keypoints_jvp along the identity tangents: (points, d_pose (K, 3, 55, 3), d_coeffs (K, 3, S),
+    the rotation joints' world rotations and d rotations / d pose (R, 3, 3, 55, 3))."""
+    s = coeffs.shape[0]
+    eye = jnp.eye(165 + s, dtype=pose.dtype)
+    out = keypoints_jvp(model, pose, coeffs, IDS, eye[:165].reshape(55, 3, -1), eye[165:], ROTATION_JOINTS)
+    d_pose = out.d_points[..., :165].reshape(len(IDS), 3, 55, 3)
+    w = out.angular_velocity[..., :165]  # (R, 3, 165)
+    zero = jnp.zeros_like(w[:, 0])
+    skew = jnp.stack([jnp.stack([zero, -w[:, 2], w[:, 1]], 1), jnp.stack([w[:, 2], zero, -w[:, 0]], 1),
+                      jnp.stack([-w[:, 1], w[:, 0], zero], 1)], 1)  # (R, 3, 3, 165)
+    d_rot = jnp.einsum("rxyn,ryz->rxzn", skew, out.rotations).reshape(len(ROTATION_JOINTS), 3, 3, 55, 3)
+    return out.points, d_pose, out.d_points[..., 165:], out.rotations, d_rot
 
 
 def _random_params(model, rng, scale=0.4) -> SmplxParams:
@@ -435,7 +459,10 @@ def test_keypoints_3d_equals_smplx_joints(kinematics):
 
 def test_closed_form_jacobian_equals_jacfwd(kinematics):
     model, _, out, _ = kinematics
-    _, d_pose, d_coeffs = out["closed_form"]
+    _, d_pose, d_coeffs, _, d_rot = out["closed_form"]
+    assert d_rot.shape == out["wrists_jacfwd"].shape == (len(ROTATION_JOINTS), 3, 3, 55, 3)
+    assert _max_err(d_rot, out["wrists_jacfwd"]) < KIN_TOL
+    assert float(jnp.abs(d_rot).max()) > 0.1
     auto_pose, auto_coeffs = out["jacfwd"]
     num_coeffs = model.num_betas + model.num_expression
     assert d_pose.shape == auto_pose.shape == (len(IDS), 3, 55, 3)
@@ -449,9 +476,10 @@ def test_jacobian_finite_and_exact_at_zero_pose(kinematics):
     _, _, _, zero = kinematics
     for a in jax.tree_util.tree_leaves(zero):
         assert bool(jnp.all(jnp.isfinite(a)))
-    _, d_pose, d_coeffs = zero["closed_form"]
+    _, d_pose, d_coeffs, _, d_rot = zero["closed_form"]
     auto_pose, auto_coeffs = zero["jacfwd"]
     assert _max_err(d_pose, auto_pose) < KIN_TOL and _max_err(d_coeffs, auto_coeffs) < KIN_TOL
+    assert _max_err(d_rot, zero["wrists_jacfwd"]) < KIN_TOL
 
 
 def test_fitting_keypoints_jvp_and_grad_match_keypoints_3d(kinematics):
@@ -473,10 +501,58 @@ def test_fitting_keypoints_jvp_and_grad_match_keypoints_3d(kinematics):
     assert float(jnp.abs(out["fit_grad"][0]).max()) > 0.0 and float(jnp.abs(out["fit_jvp"][1]).max()) > 0.0
 
 
+def _closed_form_jacobian_of(ids):
+    return lambda model, pose, coeffs, _: keypoints_jvp(model, pose, coeffs, ids, pose[..., None], coeffs[:, None])
+
+
 def test_kinematics_rejects_unsupported_ids(embedded):
     pose = jnp.zeros((55, 3), jnp.float64)
     coeffs = jnp.zeros(embedded.num_betas + embedded.num_expression, jnp.float64)
     for bad in ((76,), (0, 100), (126,), (-1,)):
-        for fn in (keypoints_3d, keypoints_jacobian, fitting_keypoints):
+        for fn in (keypoints_3d, fitting_keypoints, _closed_form_jacobian_of(bad)):
             with pytest.raises(ValueError, match="0..75"):
                 fn(embedded, pose, coeffs, bad)
+
+
+@pytest.mark.parametrize("config", [FitConfig(), FitConfig(hand_pose_dims=45, robust=False, joint_limits=False),
+                                    FitConfig(hand_pose_dims=0, hand_orient=False, fit_shape=False)],
+                         ids=["default", "full-fingers-plain", "no-fingers-no-orient"])
+def test_fit_residual_jacobian_equals_autodiff(random_full, config):
+    """The LM's closed-form residual Jacobian (and the custom JVP built on it) equal plain autodiff."""
+    from jax.flatten_util import ravel_pytree
+
+    from fmocap_jax.integration import optimize
+
+    model = random_full
+    clip = synthetic_clip(model, jax.random.PRNGKey(5), 2)
+    frame = jax.tree.map(lambda x: x[1], clip)
+    prior = copy_and_paste(model, frame.body, frame.left_hand, frame.right_hand, frame.hands_present)
+    init = copy_and_paste(model, frame.body, frame.left_hand, frame.right_hand, frame.hands_present,
+                          convert_wrists=False)
+    dims = config.hand_pose_dims
+    bases = jnp.stack([optimize._hand_basis(model, s, dims, jnp.float64) for s in ("left", "right")])
+    problem = optimize._Problem(model, config.weights, init, prior, frame.observation, bases.reshape(2, dims, 45),
+                                optimize.wrist_global_rotmats(prior.params))
+    rng = np.random.default_rng(0)
+    y = optimize.FitVariables(init.params.global_orient + 0.1, init.params.body_pose + 0.1,
+                              jnp.asarray(rng.normal(size=dims)), jnp.asarray(rng.normal(size=dims)),
+                              init.params.betas + 0.3, init.camera)
+    z, unravel = ravel_pytree(y)
+    plain = lambda z, p: optimize._stack_terms(optimize._residual_terms(unravel(z), p, config))  # noqa: E731
+    fn = optimize._residual_function(config, unravel)
+
+    @jax.jit
+    def compare(z, problem):
+        r, jac = optimize._residuals_and_jacobian(unravel(z), problem, config)
+        t_w = jax.tree.map(jnp.ones_like, problem.weights)  # a tangent on every weight at once
+        along = lambda f: jax.jvp(lambda w: f(z, problem._replace(weights=w)), (problem.weights,), (t_w,))[1]  # noqa: E731
+        return (r, jac, plain(z, problem), jax.jacfwd(plain)(z, problem), jax.jacfwd(fn)(z, problem),
+                along(fn), along(plain))
+
+    r, jac, r_ref, jac_ref, jac_fn, dw_fn, dw_ref = compare(z, problem)
+    scale = float(jnp.abs(jac_ref).max())
+    assert jac.shape == jac_ref.shape == (r.shape[0], z.shape[0])
+    assert _max_err(r, r_ref) < 1e-12 * max(1.0, float(jnp.abs(r_ref).max()))
+    assert _max_err(jac, jac_ref) < 1e-12 * scale and _max_err(jac_fn, jac_ref) < 1e-12 * scale
+    assert _max_err(dw_fn, dw_ref) < 1e-12 * max(1.0, float(jnp.abs(dw_ref).max()))
+    assert scale > 1.0 and float(jnp.abs(dw_ref).max()) > 0.0

@@ -11,7 +11,8 @@ from .keypoints import MEDIAPIPE_HOLISTIC as MEDIAPIPE_HOLISTIC
 from .keypoints import OPENPOSE_BODY25_HANDS as OPENPOSE_BODY25_HANDS
 from .kinematics import fitting_keypoints as fitting_keypoints
 from .kinematics import keypoints_3d as keypoints_3d
-from .kinematics import keypoints_jacobian as keypoints_jacobian
+from .kinematics import KeypointTangents as KeypointTangents
+from .kinematics import keypoints_jvp as keypoints_jvp
 from .objective import FitWeights as FitWeights
 from .objective import geman_mcclure as geman_mcclure
 from .objective import JOINT_LIMITS as JOINT_LIMITS

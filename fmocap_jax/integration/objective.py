@@ -57,6 +57,7 @@ __all__ = [
     "geman_mcclure",
     "joint_limit_residuals",
     "keypoint_residuals",
+    "keypoint_residuals_from_joints",
     "keypoint_weights",
     "mean_reprojection_px",
     "reprojection_errors",
@@ -202,6 +203,15 @@ def keypoint_residuals(
     """
     joints = fitting_keypoints(model, full_pose(model, params), shape_coefficients(params),
                                tuple(keypoints.model_joint_ids))
+    return keypoint_residuals_from_joints(joints, camera, observation, weights, keypoints, robust)
+
+
+def keypoint_residuals_from_joints(
+    joints: Float[Array, "K 3"], camera: Float[Array, "3"], observation: KeypointObservation,
+    weights: FitWeights, keypoints: KeypointSet, robust: bool = True,
+) -> Float[Array, "K 2"]:
+    """`keypoint_residuals` given the model keypoints. Residual k depends on joint k and the camera
+    only (the fit's Jacobian relies on this)."""
     errors = reprojection_errors(joints, camera, observation)
     if robust:
         errors = geman_mcclure(errors, weights.robust_scale)

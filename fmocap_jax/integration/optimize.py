@@ -34,6 +34,7 @@ import jax.numpy as jnp
 import lineax as lx
 import numpy as np
 import optimistix as optx
+from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, Bool, Float, Int
 
 from .. import skeleton
@@ -41,12 +42,13 @@ from ..body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
 from ..regressor_outputs import BodyPrediction, HandPrediction
 from .copy_paste import WholeBody, copy_and_paste
 from .keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
-from .kinematics import keypoints_3d
+from .kinematics import keypoints_3d, keypoints_jvp
 from .objective import (
     FitWeights,
     KeypointObservation,
     joint_limit_residuals,
     keypoint_residuals,
+    keypoint_residuals_from_joints,
     mean_reprojection_px,
     safe_sqrt,
 )
@@ -143,14 +145,11 @@ def _unpack(problem: _Problem, y: FitVariables, fit_shape: bool) -> SmplxParams:
                          right_hand_pose=right, betas=y.betas if fit_shape else init.betas)
 
 
-def _residuals(y: FitVariables, problem: _Problem, config: FitConfig):
+def _prior_residuals(y: FitVariables, problem: _Problem, config: FitConfig) -> dict[str, Array]:
+    """The F_pri terms that are (piecewise) linear in the variables; differentiated by `jax.jacfwd`."""
     w = problem.weights
     model, prior = problem.model, problem.prior
-    params = _unpack(problem, y, config.fit_shape)
-    pose = full_pose(model, params)
-    residuals = {"keypoints": keypoint_residuals(model, params, y.camera, problem.observation, w,
-                                                 config.keypoints, config.robust)}
-
+    residuals = {}
     keep = np.array([r for r in range(skeleton.NUM_BODY_JOINTS) if r not in _WRIST_ROWS])
     body = jnp.concatenate([y.global_orient[None], y.body_pose[keep]])
     body_prior = jnp.concatenate([prior.params.global_orient[None], prior.params.body_pose[keep]])
@@ -162,22 +161,133 @@ def _residuals(y: FitVariables, problem: _Problem, config: FitConfig):
         z = jnp.stack([y.left_hand, y.right_hand])
         residuals["hand_pose"] = safe_sqrt(w.hand_pose) * (z + jnp.einsum("hp,hkp->hk", start, problem.bases))
 
-    if config.hand_orient:
-        present = jnp.asarray(prior.hands_used, pose.dtype)[:, None, None]
-        residuals["hand_orient"] = safe_sqrt(w.hand_orient) * present * (wrist_global_rotmats(params) - problem.target_wrists)
-
     if config.fit_shape:
         total = w.shape + w.shape_regularizer
         target = jnp.where(total > 0, w.shape / jnp.where(total > 0, total, 1.0), 0.0) * prior.params.betas
         residuals["shape"] = safe_sqrt(total) * (y.betas - target)
 
     if config.joint_limits:
+        pose = full_pose(model, _unpack(problem, y, config.fit_shape))
         residuals["joint_limits"] = safe_sqrt(w.joint_limits) * joint_limit_residuals(pose)
     return residuals
 
 
-def _cost(residuals) -> Array:
-    return 0.5 * sum(jnp.sum(r * r) for r in jax.tree.leaves(residuals))
+def _hand_orient_scale(problem: _Problem, dtype) -> Array:
+    """(2,) weight of each hand's orientation residual: 0 for a hand without a prediction."""
+    return safe_sqrt(problem.weights.hand_orient) * jnp.asarray(problem.prior.hands_used, dtype)
+
+
+def _residual_terms(y: FitVariables, problem: _Problem, config: FitConfig) -> dict[str, Array]:
+    """Every residual term of the objective by name (values only, plain autodiff-able code)."""
+    params = _unpack(problem, y, config.fit_shape)
+    residuals = _prior_residuals(y, problem, config)
+    residuals["keypoints"] = keypoint_residuals(problem.model, params, y.camera, problem.observation,
+                                                problem.weights, config.keypoints, config.robust)
+    if config.hand_orient:
+        scale = _hand_orient_scale(problem, params.body_pose.dtype)[:, None, None]
+        residuals["hand_orient"] = scale * (wrist_global_rotmats(params) - problem.target_wrists)
+    return residuals
+
+
+def _stack_terms(terms: dict[str, Array], trailing: int = 0) -> Array:
+    """The terms as one vector (or, with `trailing=1`, one matrix of rows), in sorted-name order."""
+    return jnp.concatenate([terms[k].reshape((-1,) + terms[k].shape[terms[k].ndim - trailing:])
+                            for k in sorted(terms)])
+
+
+def _residuals_and_jacobian(y: FitVariables, problem: _Problem, config: FitConfig) -> tuple[Array, Array]:
+    """The residual vector (m,) and its Jacobian (m, n) with respect to the flattened variables.
+
+    The keypoints and wrist orientations use the closed form of `kinematics.keypoints_jvp` along
+    `d full_pose / d y` (n tangents at once); each keypoint residual depends only on its own model
+    keypoint and the camera, so its derivative with respect to them takes 6 tangents for all
+    keypoints together; the remaining prior terms are cheap and go through `jax.jacfwd`.
+    """
+    model, weights = problem.model, problem.weights
+    flat, unravel = ravel_pytree(y)
+
+    def pose_and_coeffs(z):
+        params = _unpack(problem, unravel(z), config.fit_shape)
+        return full_pose(model, params), shape_coefficients(params)
+
+    pose, coeffs = pose_and_coeffs(flat)
+    pose_t, coeff_t = jax.jacfwd(pose_and_coeffs)(flat)  # (55, 3, n), (S, n): constant (linear maps)
+    wrists = tuple(skeleton.WRIST_JOINTS[s] for s in HAND_ORDER) if config.hand_orient else ()
+    kin = keypoints_jvp(model, pose, coeffs, tuple(config.keypoints.model_joint_ids), pose_t, coeff_t, wrists)
+
+    def keypoint_terms(joints, camera):
+        return keypoint_residuals_from_joints(joints, camera, problem.observation, weights, config.keypoints,
+                                              config.robust)
+
+    basis = jnp.eye(6, dtype=flat.dtype)
+    points_t = jnp.broadcast_to(basis[:, None, :3], (6,) + kin.points.shape)
+    r_kp, d_kp = jax.vmap(lambda tp, tc: jax.jvp(keypoint_terms, (kin.points, y.camera), (tp, tc)),
+                          out_axes=(None, 0))(points_t, basis[:, 3:])  # d_kp (6, K, 2)
+    camera_t = jax.jacfwd(lambda z: unravel(z).camera)(flat)  # (3, n)
+    residuals = _prior_residuals(y, problem, config)
+    jacobians = jax.jacfwd(lambda z: _prior_residuals(unravel(z), problem, config))(flat)
+    residuals["keypoints"] = r_kp
+    jacobians["keypoints"] = (jnp.einsum("ikr,kin->krn", d_kp[:3], kin.d_points)
+                              + jnp.einsum("ikr,in->krn", d_kp[3:], camera_t))
+    if config.hand_orient:
+        scale = _hand_orient_scale(problem, flat.dtype)[:, None, None]
+        residuals["hand_orient"] = scale * (kin.rotations - problem.target_wrists)
+        w = kin.angular_velocity  # (2, 3, n): d G / dz = skew(w) G
+        zero = jnp.zeros_like(w[:, 0])
+        skew = jnp.stack([jnp.stack([zero, -w[:, 2], w[:, 1]], 1), jnp.stack([w[:, 2], zero, -w[:, 0]], 1),
+                          jnp.stack([-w[:, 1], w[:, 0], zero], 1)], 1)  # (2, 3, 3, n)
+        jacobians["hand_orient"] = scale[..., None] * jnp.einsum("hxyn,hyz->hxzn", skew, kin.rotations)
+    return _stack_terms(residuals), _stack_terms(jacobians, trailing=1)
+
+
+def _residual_function(config: FitConfig, unravel):
+    """`(z, problem) -> residual vector` for optimistix, z the flattened `FitVariables`
+    (`unravel(z)`), with the closed-form Jacobian as its JVP.
+
+    `jax.linearize` (what Levenberg-Marquardt does every step) then stores one (m, n) matrix per
+    frame and its linear map is one matmul; a flat z keeps lineax's materialised operator one block
+    (a pytree of variables makes a block per leaf pair). Tangents of the problem (the weights, the
+    prior, the observation: implicit gradients) go through plain autodiff of `_residual_terms`.
+    """
+
+    def plain(z, problem):
+        return _stack_terms(_residual_terms(unravel(z), problem, config))
+
+    residuals = jax.custom_jvp(plain)
+
+    def residuals_jvp(primals, tangents):
+        z, problem = primals
+        t_z, t_problem = tangents
+        r, jac = _residuals_and_jacobian(unravel(z), problem, config)
+        out = jnp.zeros_like(r)
+        if not _is_symbolic_zero(t_z):
+            out = out + jac @ t_z
+        if not _all_symbolic_zero(t_problem):
+            diff, rest = eqx.partition(problem, eqx.is_inexact_array)
+            t_diff = eqx.filter(_instantiate(problem, t_problem), eqx.is_inexact_array)
+            out = out + jax.jvp(lambda d: plain(z, eqx.combine(d, rest)), (diff,), (t_diff,))[1]
+        return r, out
+
+    residuals.defjvp(residuals_jvp, symbolic_zeros=True)
+    return residuals
+
+
+def _is_symbolic_zero(t) -> bool:
+    return isinstance(t, jax.custom_derivatives.SymbolicZero)
+
+
+def _all_symbolic_zero(tangents) -> bool:
+    return all(_is_symbolic_zero(t) for t in jax.tree.leaves(tangents, is_leaf=_is_symbolic_zero))
+
+
+def _instantiate(primals, tangents):
+    """Tangents with symbolic zeros replaced by arrays of zeros (like their primals)."""
+    return jax.tree.map(lambda p, t: jnp.zeros_like(p) if _is_symbolic_zero(t) else t, primals, tangents,
+                        is_leaf=_is_symbolic_zero)
+
+
+def _cost(residuals: Array) -> Array:
+    return 0.5 * jnp.sum(residuals * residuals)
 
 
 def _check_frame(init: WholeBody, observation: KeypointObservation, config: FitConfig) -> None:
@@ -215,14 +325,14 @@ def fit_whole_body(
     y0 = FitVariables(init.params.global_orient, init.params.body_pose, jnp.zeros(dims, dtype),
                       jnp.zeros(dims, dtype), init.params.betas, init.camera)
 
-    def fn(y, problem):
-        return _residuals(y, problem, config)
+    z0, unravel = ravel_pytree(y0)
+    fn = _residual_function(config, unravel)
 
     solver = optx.LevenbergMarquardt(rtol=0.0, atol=0.0, linear_solver=lx.Normal(lx.Cholesky()))
     adjoint = optx.ImplicitAdjoint() if config.adjoint == "implicit" else optx.RecursiveCheckpointAdjoint()
-    solution = optx.least_squares(fn, solver, y0, args=problem, max_steps=config.num_steps, throw=False,
+    solution = optx.least_squares(fn, solver, z0, args=problem, max_steps=config.num_steps, throw=False,
                                   adjoint=adjoint)
-    y = solution.value
+    y = unravel(solution.value)
     params = _unpack(problem, y, config.fit_shape)
     ids = tuple(config.keypoints.model_joint_ids)
 
@@ -234,8 +344,8 @@ def fit_whole_body(
         whole_body=WholeBody(params=params, camera=y.camera, hands_used=prior.hands_used),
         reproj_px_init=reproj(init.params, init.camera),
         reproj_px_final=reproj(params, y.camera),
-        cost_init=_cost(fn(y0, problem)),
-        cost_final=_cost(fn(y, problem)),
+        cost_init=_cost(fn(z0, problem)),
+        cost_final=_cost(fn(solution.value, problem)),
         num_steps=solution.stats["num_steps"],
     )
 
