@@ -152,24 +152,31 @@ def test_wrong_keypoint_count_is_a_clear_error(model, clip):
         fit_whole_body(model, FitConfig(), prior, init, bad)
 
 
-def test_gradient_with_respect_to_a_weight(model, clip):
-    """d(solution)/d(weight) by the implicit adjoint: finite, and of the finite difference's sign and size.
+@pytest.mark.parametrize("adjoint", ["implicit", "unrolled"])
+def test_gradient_with_respect_to_a_weight(embedded_model_path, adjoint):
+    """d(solution)/d(weight) by either adjoint equals the central finite difference.
 
-    (The unrolled adjoint is not tested here: its reverse pass through 20 LM steps takes ~3 minutes.)"""
-    adjoint = "implicit"
-    frame = jax.tree.map(lambda x: x[:1], clip)
-    prior, init = jax.tree.map(lambda x: x[0], _paste(model, frame))
-    observation = jax.tree.map(lambda x: x[0], frame.observation)
+    float64, one frame, started from a converged fit (two fits of 20 steps), so that the returned
+    point is a minimum: there the implicit-function derivative is exact, and the unrolled one (the
+    derivative of the 20 steps themselves) agrees with it. Measured: 2.71584e-4 (implicit),
+    2.71583e-4 (unrolled), 2.71589e-4 (finite difference, h = 1 and 0.1).
+    """
+    with jax.enable_x64(True):
+        model = fj.load_smplx(embedded_model_path, dtype=jnp.float64)
+        frame = jax.tree.map(lambda x: x[0], synthetic_clip(model, jax.random.PRNGKey(3), 1))
+        prior = copy_and_paste(model, frame.body, frame.left_hand, frame.right_hand, frame.hands_present)
+        start = copy_and_paste(model, frame.body, frame.left_hand, frame.right_hand, frame.hands_present,
+                               convert_wrists=False)
+        for _ in range(2):
+            start = fit_whole_body(model, FitConfig(), prior, start, frame.observation).whole_body
 
-    def wrist_after_fit(hand_orient_weight):
-        config = FitConfig(weights=FitWeights(hand_orient=hand_orient_weight), adjoint=adjoint)
-        result = fit_whole_body(model, config, prior, init, observation)
-        return jnp.sum(result.whole_body.params.body_pose[20])
+        def wrist_after_fit(hand_orient_weight, adjoint):
+            config = FitConfig(weights=FitWeights(hand_orient=hand_orient_weight), adjoint=adjoint)
+            result = fit_whole_body(model, config, prior, start, frame.observation)
+            return jnp.sum(result.whole_body.params.body_pose[20])
 
-    w = 100.0
-    grad = float(jax.grad(wrist_after_fit)(w))
-    assert np.isfinite(grad)
-    h = 10.0
-    fd = (float(wrist_after_fit(w + h)) - float(wrist_after_fit(w - h))) / (2 * h)
-    # The implicit-function derivative is exact at a minimum; after 20 steps: the right sign and size.
-    assert np.sign(grad) == np.sign(fd) and abs(fd) / 10 <= abs(grad) <= 10 * abs(fd), (grad, fd)
+        w, h = 100.0, 0.5
+        grad = float(jax.grad(wrist_after_fit)(w, adjoint))
+        fd = (float(wrist_after_fit(w + h, "implicit")) - float(wrist_after_fit(w - h, "implicit"))) / (2 * h)
+    assert abs(fd) > 1e-5
+    assert abs(grad - fd) <= 1e-3 * abs(fd), (grad, fd)
