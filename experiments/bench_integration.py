@@ -9,8 +9,22 @@ wrist_deg_final` (init: copy-and-paste without Γ, the optimisation's start).
 
 Goals on a 2-core CPU: optimisation >= 200 frames/s, copy-and-paste >= 100,000 frames/s. There is
 no reference implementation to run beside it (FrankMocap never released its optimisation; the
-paper's ran at 1.1 frames/s on a GPU), so the figures are absolute. Each timing is the median of
-`--rounds` calls after a warm-up (compile) call.
+paper's ran at 1.1 frames/s on a GPU). What it does run beside it is the solver's own floor: the
+same `optimistix.LevenbergMarquardt` + `lineax.Normal(Cholesky)`, the same variable and residual
+counts, steps and frames, on a residual that costs next to nothing (`tanh(A z) - b`; nonlinear so that XLA cannot hoist the
+Jacobian and its factorisation out of the loop); the table prints the fit's
+share of it (`fps_lm_floor` in the JSON). Each timing is the median of `--rounds` calls after a
+warm-up (compile) call.
+
+Results (this 2-core machine, load average ~1.4, 256 frames; ranges over runs):
+  hand_pose_dims 6 (default, 91 variables, 262 residuals): copy-and-paste 150-230k frames/s;
+    optimisation 46-51 frames/s; LM floor 91-105; dense GN bound 206; reprojection 35.2 -> 2.40 px,
+    wrist 45.0 -> 4.57 deg (copy-and-paste with Γ 5.00).
+  hand_pose_dims 0 (79, 250): optimisation 58-62, floor 145-163, bound 283; 2.49 px, 4.43 deg.
+  hand_pose_dims 45 (169, 340): optimisation 27, floor 35; 2.16 px, 4.46 deg.
+  Before the fit's Jacobian was formed in closed form (autodiff pushing 91 tangents through the
+  residuals): 19 frames/s at the same accuracy. The 200 frames/s goal is above the floor of the
+  solver the design prescribes, so no residual function can meet it on this CPU.
 
     python experiments/bench_integration.py [--frames 256] [--hand-pose-dims 6] [--rounds 3]
 """
@@ -38,11 +52,14 @@ def _median_seconds(fn, rounds: int) -> float:
 
 
 def _solver_floor(jax, model, config, prior, init, observation):
-    """The same solver on a residual that costs nothing: `A z - b` with the fit's sizes, 20 steps.
+    """The same solver on a residual that costs next to nothing, `tanh(A z) - b` (nonlinear: with a
+    linear one XLA hoists the constant Jacobian and its factorisation out of the loop), 20 steps.
 
     What optimistix's Levenberg-Marquardt with `lineax.Normal(Cholesky)` costs by itself here
     (linearising, materialising the damped system, the normal equations, Cholesky, the trust-region
-    bookkeeping, vmapped over the same frames): no residual function can make the fit faster.
+    bookkeeping, vmapped over the same frames): no residual function can make the fit faster. And a
+    bound below any solver of this kind: 20 bare damped Gauss-Newton steps in plain JAX (materialise
+    J, J^T J + I, Cholesky, solve), without optimistix's trust region.
     """
     import jax.numpy as jnp
     import lineax as lx
@@ -67,11 +84,19 @@ def _solver_floor(jax, model, config, prior, init, observation):
     solver = optx.LevenbergMarquardt(rtol=0.0, atol=0.0, linear_solver=lx.Normal(lx.Cholesky()))
 
     def solve(a, b):
-        fn = lambda z, ab: ab[0] @ z - ab[1]  # noqa: E731
+        fn = lambda z, ab: jnp.tanh(ab[0] @ z) - ab[1]  # noqa: E731
         return optx.least_squares(fn, solver, jnp.zeros(n), args=(a, b), max_steps=config.num_steps,
                                   throw=False).value
 
-    return jax.jit(jax.vmap(solve)), (a, b), (n, m)
+    def dense_gauss_newton(a, b):  # no trust region, no bookkeeping: 20 plain damped GN steps
+        def step(z, _):
+            r, linear = jax.linearize(lambda z: jnp.tanh(a @ z) - b, z)
+            jac = jax.vmap(linear, out_axes=1)(jnp.eye(n))
+            chol = jnp.linalg.cholesky(jac.T @ jac + jnp.eye(n))
+            return z - jax.scipy.linalg.cho_solve((chol, True), jac.T @ r), None
+        return jax.lax.scan(step, jnp.zeros(n), None, length=config.num_steps)[0]
+
+    return jax.jit(jax.vmap(solve)), jax.jit(jax.vmap(dense_gauss_newton)), (a, b), (n, m)
 
 
 def main() -> None:
@@ -106,9 +131,11 @@ def main() -> None:
         lambda: jax.block_until_ready(fit_whole_body_frames(model, config, prior, init, clip.observation)),
         args.rounds)
 
-    floor_fit, floor_args, (n, m) = _solver_floor(jax, model, config, prior, init, clip.observation)
-    jax.block_until_ready(floor_fit(*floor_args))
+    floor_fit, floor_gn, floor_args, (n, m) = _solver_floor(jax, model, config, prior, init, clip.observation)
+    for solve in (floor_fit, floor_gn):
+        jax.block_until_ready(solve(*floor_args))  # compile
     t_floor = _median_seconds(lambda: jax.block_until_ready(floor_fit(*floor_args)), args.rounds)
+    t_gn = _median_seconds(lambda: jax.block_until_ready(floor_gn(*floor_args)), args.rounds)
 
     wrist = jax.jit(jax.vmap(wrist_global_error_deg))
     summary = {
@@ -121,6 +148,7 @@ def main() -> None:
         "wrist_deg_init": round(float(np.mean(wrist(init.params, clip.truth.params))), 3),
         "wrist_deg_final": round(float(np.mean(wrist(result.whole_body.params, clip.truth.params))), 3),
         "fps_lm_floor": round(args.frames / t_floor, 2),
+        "fps_dense_gn_bound": round(args.frames / t_gn, 2),
     }
     copy_paste_wrist = float(np.mean(wrist(prior.params, clip.truth.params)))
     print(f"jax {jax.__version__}, {args.frames} frames, hand_pose_dims={args.hand_pose_dims}, "
@@ -130,6 +158,8 @@ def main() -> None:
     print(f"{'optimisation (20 LM)':24s}{t_fit * 1e3:12.1f}{args.frames / t_fit:12.1f}{200:10d}")
     print(f"{'LM floor (see above)':24s}{t_floor * 1e3:12.1f}{args.frames / t_floor:12.1f}"
           f"   ({n} variables, {m} residuals; the fit runs at {t_floor / t_fit:.0%} of it)")
+    print(f"{'dense GN bound':24s}{t_gn * 1e3:12.1f}{args.frames / t_gn:12.1f}"
+          "   (20 plain Gauss-Newton steps, same sizes, zero-cost residual, no optimistix)")
     print(f"reprojection (px, mean): init {summary['reproj_px_init']:.2f} -> final {summary['reproj_px_final']:.2f}")
     print(f"wrist error (deg, mean): init {summary['wrist_deg_init']:.2f}, copy-and-paste {copy_paste_wrist:.2f}, "
           f"final {summary['wrist_deg_final']:.2f}")

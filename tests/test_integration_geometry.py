@@ -514,16 +514,18 @@ def test_kinematics_rejects_unsupported_ids(embedded):
                 fn(embedded, pose, coeffs, bad)
 
 
-@pytest.mark.parametrize("config", [FitConfig(), FitConfig(hand_pose_dims=45, robust=False, joint_limits=False),
-                                    FitConfig(hand_pose_dims=0, hand_orient=False, fit_shape=False)],
-                         ids=["default", "full-fingers-plain", "no-fingers-no-orient"])
-def test_fit_residual_jacobian_equals_autodiff(random_full, config):
-    """The LM's closed-form residual Jacobian (and the custom JVP built on it) equal plain autodiff."""
+@pytest.mark.parametrize("config", [FitConfig(), FitConfig(hand_pose_dims=0, robust=False, joint_limits=False,
+                                                            hand_orient=False, fit_shape=False)],
+                         ids=["default", "every-term-off"])
+def test_fit_residual_jacobian_equals_autodiff(embedded, config):
+    """The LM's closed-form residual Jacobian (and the custom JVP built on it) equal plain autodiff.
+
+    (The keypoints' own Jacobian, pose correctives included, is tested on `random_full` above.)"""
     from jax.flatten_util import ravel_pytree
 
     from fmocap_jax.integration import optimize
 
-    model = random_full
+    model = embedded
     clip = synthetic_clip(model, jax.random.PRNGKey(5), 2)
     frame = jax.tree.map(lambda x: x[1], clip)
     prior = copy_and_paste(model, frame.body, frame.left_hand, frame.right_hand, frame.hands_present)

@@ -152,9 +152,8 @@ def test_wrong_keypoint_count_is_a_clear_error(model, clip):
         fit_whole_body(model, FitConfig(), prior, init, bad)
 
 
-@pytest.mark.parametrize("adjoint", ["implicit", "unrolled"])
-def test_gradient_with_respect_to_a_weight(embedded_model_path, adjoint):
-    """d(solution)/d(weight) by either adjoint equals the central finite difference.
+def test_gradient_with_respect_to_a_weight(embedded_model_path):
+    """d(solution)/d(weight) by both adjoints equals the central finite difference.
 
     float64, one frame, started from a converged fit (two fits of 20 steps), so that the returned
     point is a minimum: there the implicit-function derivative is exact, and the unrolled one (the
@@ -170,13 +169,14 @@ def test_gradient_with_respect_to_a_weight(embedded_model_path, adjoint):
         for _ in range(2):
             start = fit_whole_body(model, FitConfig(), prior, start, frame.observation).whole_body
 
-        def wrist_after_fit(hand_orient_weight, adjoint):
+        def wrist_after_fit(hand_orient_weight, adjoint="implicit"):
             config = FitConfig(weights=FitWeights(hand_orient=hand_orient_weight), adjoint=adjoint)
             result = fit_whole_body(model, config, prior, start, frame.observation)
             return jnp.sum(result.whole_body.params.body_pose[20])
 
         w, h = 100.0, 0.5
-        grad = float(jax.grad(wrist_after_fit)(w, adjoint))
-        fd = (float(wrist_after_fit(w + h, "implicit")) - float(wrist_after_fit(w - h, "implicit"))) / (2 * h)
+        fd = (float(wrist_after_fit(w + h)) - float(wrist_after_fit(w - h))) / (2 * h)
+        grads = {a: float(jax.grad(wrist_after_fit)(w, a)) for a in ("implicit", "unrolled")}
     assert abs(fd) > 1e-5
-    assert abs(grad - fd) <= 1e-3 * abs(fd), (grad, fd)
+    for adjoint, grad in grads.items():
+        assert abs(grad - fd) <= 1e-3 * abs(fd), (adjoint, grad, fd)

@@ -10,8 +10,14 @@
 * `optimistix.LevenbergMarquardt` for exactly `num_steps` (20) steps (the tolerances are 0, so it
   never stops early; `FitResult.num_steps` reports the count), with the damped normal equations
   solved by Cholesky (`lineax.Normal(lineax.Cholesky())`; optimistix's default QR costs ~10x more
-  here). The model keypoints use the closed-form Jacobian of `kinematics.py` (the joints-only path:
-  no mesh is skinned).
+  here). The variables are flattened into one vector for optimistix (a pytree would make lineax
+  materialise a block per leaf pair).
+* The residuals' Jacobian (m x n a frame) is formed in closed form by `_residuals_and_jacobian`
+  (the model keypoints' and wrists' derivatives along all n variables at once from
+  `kinematics.keypoints_jvp`, the joints-only path with no mesh skinned; the cheap prior terms by
+  `jax.jacfwd`) and handed to optimistix as the JVP of the residual function (`jax.custom_jvp`), so
+  each linearisation stores one matrix and applies it with one product. About 2.5x faster than
+  letting autodiff push the n tangents through the residuals.
 * Static structure (`FitConfig`'s switches, the keypoint set, sizes) is compiled in; the weights
   (`FitWeights`) are traced, so new weights reuse the compiled program.
 * Frames with missing keypoints (confidence 0 or non-finite), a missing hand, or no keypoints at
