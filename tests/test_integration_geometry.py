@@ -27,7 +27,7 @@ from fmocap_jax.integration.keypoints import (
     KEYPOINT_PARTS, MEDIAPIPE_HOLISTIC, OPENPOSE_BODY25_HANDS, keypoint_set)
 from fmocap_jax.integration.kinematics import fitting_keypoints, keypoints_3d, keypoints_jvp
 from fmocap_jax.regressor_outputs import BodyPrediction, HandPrediction
-from fmocap_jax.rotation import axis_angle_to_matrix, matrix_to_axis_angle
+from fmocap_jax.rotation import axis_angle_to_matrix, matrix_to_axis_angle, skew
 
 from helpers import write_random_smplx
 
@@ -414,11 +414,8 @@ def _closed_form_jacobian(model, pose, coeffs):
     eye = jnp.eye(165 + s, dtype=pose.dtype)
     out = keypoints_jvp(model, pose, coeffs, IDS, eye[:165].reshape(55, 3, -1), eye[165:], ROTATION_JOINTS)
     d_pose = out.d_points[..., :165].reshape(len(IDS), 3, 55, 3)
-    w = out.angular_velocity[..., :165]  # (R, 3, 165)
-    zero = jnp.zeros_like(w[:, 0])
-    skew = jnp.stack([jnp.stack([zero, -w[:, 2], w[:, 1]], 1), jnp.stack([w[:, 2], zero, -w[:, 0]], 1),
-                      jnp.stack([-w[:, 1], w[:, 0], zero], 1)], 1)  # (R, 3, 3, 165)
-    d_rot = jnp.einsum("rxyn,ryz->rxzn", skew, out.rotations).reshape(len(ROTATION_JOINTS), 3, 3, 55, 3)
+    spin = jax.vmap(jax.vmap(skew, in_axes=-1, out_axes=-1))(out.angular_velocity[..., :165])  # (R, 3, 3, 165)
+    d_rot = jnp.einsum("rxyn,ryz->rxzn", spin, out.rotations).reshape(len(ROTATION_JOINTS), 3, 3, 55, 3)
     return out.points, d_pose, out.d_points[..., 165:], out.rotations, d_rot
 
 

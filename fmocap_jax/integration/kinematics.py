@@ -130,6 +130,11 @@ def _strict_ancestor_table(parents: tuple[int, ...], joints: tuple[int, ...]) ->
     return np.array([list(a) + [len(parents)] * (width - len(a)) for a in lists], np.int32).reshape(len(joints), width)
 
 
+def _with_dummy_joint(x: Array) -> Array:
+    """x with a row of zeros appended: the padding entry of `_strict_ancestor_table`."""
+    return jnp.concatenate([x, jnp.zeros((1,) + x.shape[1:], x.dtype)])
+
+
 def _cross_columns(omega: Array, lever: Array) -> Array:
     """`omega[..., c, :] x lever[..., :]` laid out as (..., xyz, c), written out so that it fuses.
 
@@ -181,12 +186,11 @@ def keypoints_jvp(
     spin = jnp.einsum("jabc,jdb->jcad", d_rot, rotmats, precision=_HI)  # dR R^T, skew per c
     vee = jnp.stack([spin[..., 2, 1], spin[..., 0, 2], spin[..., 1, 0]], axis=-1)  # (55, c, 3)
     omega = jnp.einsum("jxy,jcy->jcx", parent_rot, vee, precision=_HI)
-    pad = lambda x: jnp.concatenate([x, jnp.zeros((1,) + x.shape[1:], x.dtype)])  # noqa: E731  dummy joint
 
     # Skeleton keypoints k: omega_jc x (p_k - p_j) over k's strict ancestors j.
-    lever = posed[np.asarray(skeleton_ids, np.int32)][:, None, :] - pad(posed)[table]  # (k, A, 3)
-    d_skel = _cross_columns(pad(omega)[table], lever)  # (k, A, 3, c)
-    d_skel = jnp.einsum("kaxc,kacn->kxn", d_skel, pad(pose_tangents)[table], precision=_HI)
+    lever = posed[np.asarray(skeleton_ids, np.int32)][:, None, :] - _with_dummy_joint(posed)[table]  # (k, A, 3)
+    d_skel = _cross_columns(_with_dummy_joint(omega)[table], lever)  # (k, A, 3, c)
+    d_skel = jnp.einsum("kaxc,kacn->kxn", d_skel, _with_dummy_joint(pose_tangents)[table], precision=_HI)
 
     # Vertex keypoints: each skinning slot's frame turns about each of its ancestors; the pose
     # correctives' offset turns with the blended frame.

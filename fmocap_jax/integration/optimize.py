@@ -46,6 +46,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .. import skeleton
 from ..body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
 from ..regressor_outputs import BodyPrediction, HandPrediction
+from ..rotation import skew
 from .copy_paste import WholeBody, copy_and_paste
 from .keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
 from .kinematics import keypoints_3d, keypoints_jvp
@@ -238,11 +239,9 @@ def _residuals_and_jacobian(y: FitVariables, problem: _Problem, config: FitConfi
     if config.hand_orient:
         scale = _hand_orient_scale(problem, flat.dtype)[:, None, None]
         residuals["hand_orient"] = scale * (kin.rotations - problem.target_wrists)
-        w = kin.angular_velocity  # (2, 3, n): d G / dz = skew(w) G
-        zero = jnp.zeros_like(w[:, 0])
-        skew = jnp.stack([jnp.stack([zero, -w[:, 2], w[:, 1]], 1), jnp.stack([w[:, 2], zero, -w[:, 0]], 1),
-                          jnp.stack([-w[:, 1], w[:, 0], zero], 1)], 1)  # (2, 3, 3, n)
-        jacobians["hand_orient"] = scale[..., None] * jnp.einsum("hxyn,hyz->hxzn", skew, kin.rotations)
+        # d G / dz = skew(w) G, w the wrists' angular velocities (2, 3, n).
+        spin = jax.vmap(jax.vmap(skew, in_axes=-1, out_axes=-1))(kin.angular_velocity)  # (2, 3, 3, n)
+        jacobians["hand_orient"] = scale[..., None] * jnp.einsum("hxyn,hyz->hxzn", spin, kin.rotations)
     return _stack_terms(residuals), _stack_terms(jacobians, trailing=1)
 
 
