@@ -58,6 +58,12 @@ median / min, batch 1 and batch 8; all variants within 1e-6 of the default's out
     FLOPs, and XLA's 2x2-kernel conv is not faster per FLOP). im2col stem: no gain.
   Per-conv micro-timings at batch 8 (3x3 via NHWC conv vs im2col vs a sum of 9 shifted matmuls)
   changed winner from one run to the next: no consistent per-shape choice either.
+Winograd F(2x2, 3x3) for the 3x3 stride-1 convs (measured per layer, batch 8, load ~1, not kept):
+  XLA's convolution already runs these at 85-120 GFLOP/s (a 4096^2 GEMM: 120 GFLOP/s here), so the
+  2.25x fewer multiplies have little to win; written in jnp (tile transforms as strided slices and
+  adds, 16 batched GEMMs) it was 1.7-6x *slower* (56x56x64: 15-21 ms -> 55 ms; 28x28x128: 13 -> 22;
+  14x14x256: 15 -> 27; 7x7x512: 20 -> 87), with transforms as einsums slower still; same numbers to
+  1e-6. The whole trunk runs at ~84 GFLOP/s at batch 8 (70% of that GEMM peak).
 Goals (>= 1.0x at batch 1, >= 1.2x at batch 8): batch 1 met in the medians at moderate load, batch 8
 at ~1.0-1.1x, i.e. NOT reliably met.
 """
