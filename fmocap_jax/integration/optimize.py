@@ -202,6 +202,11 @@ def _stack_terms(terms: dict[str, Array], trailing: int = 0) -> Array:
                             for k in sorted(terms)])
 
 
+def _value_and_jacfwd(fn, x):
+    """`(jax.jacfwd(fn)(x), fn(x))` from one forward-mode pass."""
+    return jax.jacfwd(lambda x: (fn(x),) * 2, has_aux=True)(x)
+
+
 def _residuals_and_jacobian(y: FitVariables, problem: _Problem, config: FitConfig) -> tuple[Array, Array]:
     """The residual vector (m,) and its Jacobian (m, n) with respect to the flattened variables.
 
@@ -217,8 +222,7 @@ def _residuals_and_jacobian(y: FitVariables, problem: _Problem, config: FitConfi
         params = _unpack(problem, unravel(z), config.fit_shape)
         return full_pose(model, params), shape_coefficients(params)
 
-    pose, coeffs = pose_and_coeffs(flat)
-    pose_t, coeff_t = jax.jacfwd(pose_and_coeffs)(flat)  # (55, 3, n), (S, n): constant (linear maps)
+    (pose_t, coeff_t), (pose, coeffs) = _value_and_jacfwd(pose_and_coeffs, flat)  # (55, 3, n), (S, n)
     wrists = tuple(skeleton.WRIST_JOINTS[s] for s in HAND_ORDER) if config.hand_orient else ()
     kin = keypoints_jvp(model, pose, coeffs, tuple(config.keypoints.model_joint_ids), pose_t, coeff_t, wrists)
 
@@ -231,8 +235,7 @@ def _residuals_and_jacobian(y: FitVariables, problem: _Problem, config: FitConfi
     r_kp, d_kp = jax.vmap(lambda tp, tc: jax.jvp(keypoint_terms, (kin.points, y.camera), (tp, tc)),
                           out_axes=(None, 0))(points_t, basis[:, 3:])  # d_kp (6, K, 2)
     camera_t = jax.jacfwd(lambda z: unravel(z).camera)(flat)  # (3, n)
-    residuals = _prior_residuals(y, problem, config)
-    jacobians = jax.jacfwd(lambda z: _prior_residuals(unravel(z), problem, config))(flat)
+    jacobians, residuals = _value_and_jacfwd(lambda z: _prior_residuals(unravel(z), problem, config), flat)
     residuals["keypoints"] = r_kp
     jacobians["keypoints"] = (jnp.einsum("ikr,kin->krn", d_kp[:3], kin.d_points)
                               + jnp.einsum("ikr,in->krn", d_kp[3:], camera_t))
