@@ -17,8 +17,8 @@ share of it (`fps_lm_floor` in the JSON). Each timing is the median of `--rounds
 warm-up (compile) call.
 
 Results (this 2-core machine, load average ~1.4, 256 frames; ranges over runs):
-  hand_pose_dims 6 (default, 91 variables, 262 residuals): copy-and-paste 150-230k frames/s;
-    optimisation 46-51 frames/s; LM floor 91-105; dense GN bound 206; reprojection 35.2 -> 2.40 px,
+  hand_pose_dims 6 (default, 91 variables, 262 residuals): copy-and-paste 145-230k frames/s;
+    optimisation 46-51 frames/s; LM floor 91-109; dense GN bound 206-212; reprojection 35.2 -> 2.40 px,
     wrist 45.0 -> 4.57 deg (copy-and-paste with Γ 5.00).
   hand_pose_dims 0 (79, 250): optimisation 58-62, floor 145-163, bound 283; 2.49 px, 4.43 deg.
   hand_pose_dims 45 (169, 340): optimisation 27, floor 35; 2.16 px, 4.46 deg.
