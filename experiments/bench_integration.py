@@ -11,17 +11,19 @@ Goals on a 2-core CPU: optimisation >= 200 frames/s, copy-and-paste >= 100,000 f
 no reference implementation to run beside it (FrankMocap never released its optimisation; the
 paper's ran at 1.1 frames/s on a GPU). What it does run beside it is the solver's own floor: the
 same `optimistix.LevenbergMarquardt` + `lineax.Normal(Cholesky)`, the same variable and residual
-counts, steps and frames, on a residual that costs next to nothing (`tanh(A z) - b`; nonlinear so that XLA cannot hoist the
-Jacobian and its factorisation out of the loop); the table prints the fit's
-share of it (`fps_lm_floor` in the JSON). Each timing is the median of `--rounds` calls after a
-warm-up (compile) call.
+counts, steps and frames, on a residual that costs next to nothing (`tanh(A z) - b`: nonlinear,
+so that XLA cannot hoist the Jacobian and its factorisation out of the loop), and 20 bare damped
+Gauss-Newton steps on it in plain JAX; the table prints the fit's share of the floor
+(`fps_lm_floor`, `fps_dense_gn_bound` in the JSON). Each timing is the median of `--rounds` calls
+after a warm-up (compile) call.
 
 Results (this 2-core machine, load average ~1.4, 256 frames; ranges over runs):
   hand_pose_dims 6 (default, 91 variables, 262 residuals): copy-and-paste 145-230k frames/s;
     optimisation 46-51 frames/s; LM floor 91-109; dense GN bound 206-212; reprojection 35.2 -> 2.40 px,
     wrist 45.0 -> 4.57 deg (copy-and-paste with Γ 5.00).
   hand_pose_dims 0 (79, 250): optimisation 58-62, floor 145-163, bound 283; 2.49 px, 4.43 deg.
-  hand_pose_dims 45 (169, 340): optimisation 27, floor 35; 2.16 px, 4.46 deg.
+  hand_pose_dims 45 (169, 340): optimisation 27; 2.16 px, 4.46 deg (floor 35, measured with a linear
+    residual, which XLA partly hoists out of the loop: an upper bound).
   Before the fit's Jacobian was formed in closed form (autodiff pushing 91 tangents through the
   residuals): 19 frames/s at the same accuracy. The 200 frames/s goal is above the floor of the
   solver the design prescribes, so no residual function can meet it on this CPU.
