@@ -9,22 +9,18 @@ kept exactly as given (no merging, no reordering), so per-vertex data stays alig
 from __future__ import annotations
 
 import os
-import secrets
-from collections.abc import Callable
 from pathlib import Path
 
 import cv2
 import numpy as np
 import trimesh
 
-from fmocap_jax.errors import FmocapError
+from .atomic_files import OutputWriteError as OutputWriteError  # re-exported: the writers raise it
+from .atomic_files import atomic_write
 
 MESH_SUFFIXES = (".obj", ".glb", ".ply")
 """File suffixes `write_mesh` understands (case-insensitive)."""
 
-
-class OutputWriteError(FmocapError, OSError):
-    """An output file could not be written; the one-line message names the path and the cause."""
 
 
 def write_obj(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray) -> None:
@@ -46,7 +42,7 @@ def write_obj(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray) 
     text = trimesh.exchange.obj.export_obj(
         mesh, include_normals=False, include_color=False, include_texture=False
     )
-    _atomic_write(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+    atomic_write(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
 
 
 def write_glb(
@@ -140,7 +136,7 @@ def write_png(path: str | os.PathLike, image_bgr: np.ndarray) -> None:
             raise OSError("OpenCV could not encode the image as PNG")
         Path(tmp).write_bytes(data.tobytes())
 
-    _atomic_write(path, encode)
+    atomic_write(path, encode)
 
 
 def _trimesh(
@@ -184,26 +180,4 @@ def _vertex_colors(color: np.ndarray, num_vertices: int) -> np.ndarray:
 def _write_export(path: str | os.PathLike, mesh: trimesh.Trimesh, file_type: str) -> None:
     """Atomically writes `mesh.export(file_type=...)` (bytes) to `path`."""
     data = mesh.export(file_type=file_type)
-    _atomic_write(path, lambda tmp: Path(tmp).write_bytes(data))
-
-
-def _atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> None:
-    """Runs `write(tmp)` on a new temporary file beside `path`, then moves it onto `path`.
-
-    The temporary file is created with mode 0o666 less the umask, as `open` would, and is removed
-    if anything fails.
-
-    Raises:
-        OutputWriteError: with a one-line message if any step fails with an OSError.
-    """
-    target = Path(path)
-    tmp = os.fspath(target.parent / f".{target.name}.{secrets.token_hex(6)}.tmp")
-    try:
-        os.close(os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666))
-        write(tmp)
-        os.replace(tmp, target)
-    except OSError as err:
-        raise OutputWriteError(f"cannot write {os.fspath(path)!r}: {err.strerror or err}") from err
-    finally:
-        if os.path.lexists(tmp):
-            os.remove(tmp)
+    atomic_write(path, lambda tmp: Path(tmp).write_bytes(data))
