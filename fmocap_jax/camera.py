@@ -192,6 +192,29 @@ def hand_camera_to_image(
     return crop_to_image(project_hand_weak_perspective_3d(points, camera, crop_size), crop)
 
 
+def body_camera_for_crop(
+    camera: Float[Array, "3"], crop: CropInfo, new_crop: CropInfo, crop_size: int = CROP_SIZE
+) -> Float[Array, "3"]:
+    """The body camera that images points as `camera` does in `crop`, expressed for `new_crop`.
+
+    From `x = x0 + (S / 2) (s X + tx + 1)` (S = crop_size / r, the crop's side in image pixels):
+    `s' = s S / S'` and `tx' = (2 (x0 - x0') + S (tx + 1)) / S' - 1`, the same for y.
+
+    Args:
+      camera: (3,) `[s, tx, ty]` of `crop`.
+      crop: the crop `camera` belongs to.
+      new_crop: the crop to express it in.
+      crop_size: side of the square crop, pixels.
+    Returns:
+      (3,) `[s', tx', ty']` of `new_crop`.
+    """
+    side = crop_size / jnp.asarray(crop.scale_ratio)
+    new_side = crop_size / jnp.asarray(new_crop.scale_ratio)
+    offset = 2.0 * (jnp.asarray(crop.top_left) - jnp.asarray(new_crop.top_left))
+    translation = (offset + side * (camera[1:] + 1.0)) / new_side - 1.0
+    return jnp.concatenate([(camera[0] * side / new_side)[None], translation]).astype(camera.dtype)
+
+
 def weak_perspective_to_translation(
     camera: Float[Array, "3"], focal: float = SPIN_FOCAL_LENGTH, img_size: int = CROP_SIZE
 ) -> Float[Array, "3"]:

@@ -19,8 +19,8 @@ def _make_model(args: argparse.Namespace) -> None:
 def _demo(args: argparse.Namespace) -> None:
     from .demo import run_demo
 
-    for path in run_demo(args.out, args.smplx_model):
-        print(f"wrote {path}")
+    run_demo(args.out, args.smplx_model, num_frames=args.frames)
+    print(f"wrote the clip, three runs' overlay videos, motion, BVH and meshes under {args.out}/")
 
 
 def _convert_checkpoint(args: argparse.Namespace) -> None:
@@ -36,6 +36,27 @@ def _convert_checkpoint(args: argparse.Namespace) -> None:
         print(f"ignored {len(net.unexpected_keys)} unexpected checkpoint key(s): {', '.join(net.unexpected_keys)}")
 
 
+def _exports(text: str) -> tuple[str, ...]:
+    return tuple(part.strip().lower() for part in text.split(",") if part.strip())
+
+
+def _run(args: argparse.Namespace) -> None:
+    from .pipeline.run import RunOptions, run_pipeline
+
+    options = RunOptions(
+        mode=args.mode, detector=args.detector, keypoints=args.keypoints, smplx_model=args.smplx_model,
+        body_checkpoint=args.body_checkpoint, hand_checkpoint=args.hand_checkpoint, hand_mean=args.hand_mean,
+        fast_hand_boxes=args.fast_hand_boxes, smooth=args.smooth, render=args.render, side_view=not args.no_side_view,
+        exports=args.export, max_people=args.max_people, resume=args.resume, chunk=args.chunk,
+        hand_pose_dims=args.hand_pose_dims, progress=not args.quiet)
+    report = run_pipeline(args.input, args.out, options)
+    s = report.seconds
+    stages = ", ".join(f"{k} {v:.1f} s" for k, v in s.items())
+    resumed = f" ({report.frames_resumed} done before, skipped)" if report.frames_resumed else ""
+    print(f"processed {report.num_frames} frames{resumed} at {report.frames_per_second:.2f} frames/s ({stages})")
+    print(f"wrote {len(report.written)} files under {report.out_dir} (see {report.out_dir / 'summary.json'})")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="fmocap", description="FrankMocap in JAX: whole-body SMPL-X motion capture.")
@@ -46,11 +67,44 @@ def build_parser() -> argparse.ArgumentParser:
     make.add_argument("--seed", type=int, default=0, help="generator seed (default 0, the embedded default)")
     make.set_defaults(func=_make_model)
 
-    demo = sub.add_parser("demo", help="pose the body model, export meshes and a picture")
+    demo = sub.add_parser("demo", help="the whole pipeline on a synthetic waving clip, with an accuracy table")
     demo.add_argument("--out", type=Path, default=Path("demo_output"), help="output folder (default demo_output/)")
     demo.add_argument("--smplx-model", type=Path, default=None,
                       help="an SMPL-X .npz/.pkl file (default: the embedded synthetic model)")
+    demo.add_argument("--frames", type=int, default=48, help="length of the synthetic clip (default 48)")
     demo.set_defaults(func=_demo)
+
+    run = sub.add_parser("run", help="motion capture: images or a video in, whole-body SMPL-X motion out")
+    run.add_argument("input", type=Path, help="an image, a folder of images, or a video file")
+    run.add_argument("--out", type=Path, required=True, help="output folder")
+    run.add_argument("--mode", choices=("copy-paste", "optimize"), default="copy-paste",
+                     help="integration: copy-and-paste (eq. 7-8) or the optimisation (eq. 9) (default copy-paste)")
+    run.add_argument("--detector", choices=("openpose", "mediapipe", "none"), default="openpose",
+                     help="where keypoints and boxes come from (default openpose: --keypoints DIR)")
+    run.add_argument("--keypoints", type=Path, default=None,
+                     help="OpenPose JSON folder (BODY_25 + hands, one *_keypoints.json per frame)")
+    run.add_argument("--smplx-model", type=Path, default=None,
+                     help="SMPL-X .npz/.pkl (default: the embedded synthetic model)")
+    run.add_argument("--body-checkpoint", type=Path, default=None,
+                     help="FrankMocap's body .pt or our converted .npz (default: untrained, mean pose)")
+    run.add_argument("--hand-checkpoint", type=Path, default=None,
+                     help="FrankMocap's pose_shape_best.pth or our converted .npz (default: untrained, mean hand)")
+    run.add_argument("--hand-mean", type=Path, default=None, help="mean_mano_params.pkl (for a .pth hand checkpoint)")
+    run.add_argument("--fast-hand-boxes", action="store_true",
+                     help="hand boxes from the body module's hand joints (FrankMocap's fast mode)")
+    run.add_argument("--smooth", action="store_true", help="smooth each track over time (the paper's kernel)")
+    run.add_argument("--render", choices=("mp4", "png"), default=None,
+                     help="draw the meshes over the frames (no OpenGL, no display needed)")
+    run.add_argument("--no-side-view", action="store_true", help="render without the side-view panel")
+    run.add_argument("--export", type=_exports, default=(), metavar="LIST",
+                     help="comma-separated: obj,glb (meshes per frame), bvh (per track), pkl (FrankMocap's layout)")
+    run.add_argument("--max-people", type=int, default=None, help="at most this many people per frame (largest first)")
+    run.add_argument("--resume", action="store_true", help="continue a stopped run in the same --out")
+    run.add_argument("--chunk", type=int, default=8, help="frames processed together (default 8)")
+    run.add_argument("--hand-pose-dims", type=int, default=6,
+                     help="finger coordinates fitted per hand in optimize mode (0..45, default 6)")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(func=_run)
 
     convert = sub.add_parser("convert-checkpoint",
                              help="convert FrankMocap's released hand or body network to our .npz")

@@ -1,47 +1,111 @@
-"""`fmocap demo`: the embedded body model posed in a few poses, exported as meshes and a picture.
+"""`fmocap demo` (`make demo`): the whole pipeline on a synthetic clip with known truth.
 
-This is the first stage of the project's demo; the full motion-capture demo builds on it.
+1. `pipeline.demo_clip.write_demo_clip`: a person waving and moving the fingers, rendered with the
+   body model (the embedded synthetic one by default), with its truth and a simulated OpenPose
+   detector (the true keypoints plus 2 px noise) -> `OUT/clip/`.
+2. `fmocap run` on it three times, each writing the overlay video (`render.mp4`), the motion
+   (`tracks/track_000.npz`), a BVH (`tracks/track_000.bvh`) and a few meshes:
+
+   * `OUT/optimize_untrained/`: what `fmocap run` does without weights: untrained modules (mean
+     pose, mean hands), fitted to the keypoints (paper section 3.4);
+   * `OUT/copy_paste/` and `OUT/optimize/`: the paper's two integrations of module predictions.
+     FrankMocap's weights are licensed and not shipped, so the modules are *simulated*
+     (`pipeline.simulated.SimulatedRegressors`: the truth with the errors of a regressor: 15
+     degrees per body joint, 30 at the wrists, 5 for the hands' orientations, 10 per finger joint).
+
+3. An accuracy table against the truth (`pipeline.evaluation.track_accuracy`: body and hand joint
+   errors in mm, 2D keypoint error in px, the fit's reprojection error) and each run's frames per
+   second (the per-frame stages after the first chunk, which compiles the programs).
 """
 
 from __future__ import annotations
 
+import json
+import shutil
+import sys
 from pathlib import Path
+from typing import NamedTuple
 
-import jax
 import numpy as np
 
-from . import demo_poses
-from .body_model import load_smplx, smplx_forward
-from .mesh_export import write_glb, write_obj, write_png
-from .render import render_views
+from .body_model import load_smplx
+from .pipeline.demo_clip import write_demo_clip
+from .pipeline.evaluation import track_accuracy
+from .pipeline.exports import read_track
+from .pipeline.modules import NetworkRegressors
+from .pipeline.run import RunOptions, run_pipeline
+from .pipeline.simulated import SimulatedRegressors
 
-_PANEL = (384, 384)
+__all__ = ["DEMO_FRAMES", "DemoRow", "run_demo"]
+
+DEMO_FRAMES = 48
+MESH_FRAMES = 3
+"""Meshes (.obj and .glb) written per run: the first, middle and last frame."""
 
 
-def run_demo(out_dir: str | Path = "demo_output", smplx_model: str | Path | None = None) -> list[Path]:
-    """Pose the model in every `demo_poses.POSES` entry and write `.obj`, `.glb` and one PNG.
+class DemoRow(NamedTuple):
+    """One run of the demo: its accuracy and speed."""
 
-    Args:
-      out_dir: folder for the outputs (created).
-      smplx_model: an SMPL-X model file; None uses the embedded synthetic model.
-    Returns:
-      The files written, in order.
-    """
+    name: str
+    description: str
+    body_mpjpe_mm: float
+    hand_mpjpe_mm: float
+    keypoints_px: float
+    reproj_px: float
+    """Mean over frames of the run's own `reproj_px` (its fit to the noisy detector keypoints)."""
+    frames_per_second: float
+    """After the first chunk (which compiles), `RunReport.steady_frames_per_second`."""
+
+
+def _mean_reproj(summary_path: Path) -> float:
+    summary = json.loads(summary_path.read_text())
+    values = [p["reproj_px"] for f in summary["frames"] for p in f["people"] if p["reproj_px"] is not None]
+    return float(np.mean(values)) if values else float("nan")
+
+
+def _keep_few_meshes(out: Path, num_frames: int) -> None:
+    keep = {f"_{i:012d}_" for i in np.linspace(0, num_frames - 1, MESH_FRAMES).astype(int)}
+    for path in (out / "meshes").iterdir():
+        if not any(k in path.name for k in keep):
+            path.unlink()
+
+
+def format_table(rows: list[DemoRow]) -> str:
+    """The accuracy table as text."""
+    header = f"{'run':<20} {'body mm':>8} {'hand mm':>8} {'2D px':>7} {'reproj px':>10} {'frames/s':>9}"
+    lines = [header, "-" * len(header)]
+    for r in rows:
+        lines.append(f"{r.name:<20} {r.body_mpjpe_mm:>8.1f} {r.hand_mpjpe_mm:>8.1f} {r.keypoints_px:>7.2f} "
+                     f"{r.reproj_px:>10.2f} {r.frames_per_second:>9.2f}")
+    return "\n".join(lines)
+
+
+def run_demo(out_dir: str | Path = "demo_output", smplx_model: str | Path | None = None,
+             num_frames: int = DEMO_FRAMES, progress: bool = True) -> list[DemoRow]:
+    """Run the demo (module docstring) and print its table; returns the table's rows."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     model = load_smplx(smplx_model)
-    faces = np.asarray(model.faces)
-    forward = jax.jit(smplx_forward)
-    written: list[Path] = []
+    clip = write_demo_clip(out / "clip", model, num_frames=num_frames)
+    truth = clip.truth
+    simulated = SimulatedRegressors(truth.params, truth.camera, truth.crop)
+    runs = [
+        ("optimize_untrained", "no weights: mean pose fitted to the keypoints", "optimize", NetworkRegressors(model)),
+        ("copy_paste", "simulated modules, copy-and-paste (eq. 7-8)", "copy-paste", simulated),
+        ("optimize", "simulated modules, optimisation (eq. 9)", "optimize", simulated),
+    ]
     rows = []
-    for name in demo_poses.POSES:
-        vertices = np.asarray(forward(model, demo_poses.pose_params(model, name)).vertices)
-        for suffix, write in ((".obj", write_obj), (".glb", write_glb)):
-            path = out / f"{name}{suffix}"
-            write(path, vertices, faces)
-            written.append(path)
-        rows.append(render_views(vertices, faces, views=((0, 0), (90, 0), (30, 20)), size=_PANEL))
-    picture = out / "poses.png"
-    write_png(picture, np.concatenate(rows, axis=0))
-    written.append(picture)
-    return written
+    for name, description, mode, regressors in runs:
+        run_out = out / name
+        print(f"fmocap demo: {name}: {description}", file=sys.stderr)
+        shutil.rmtree(run_out, ignore_errors=True)  # the demo's own folder, remade each time
+        options = RunOptions(mode=mode, detector="openpose", keypoints=clip.keypoints_dir, render="mp4",
+                             exports=("bvh", "obj", "glb"), progress=progress)
+        report = run_pipeline(clip.video, run_out, options, regressors=regressors, model=model)
+        _keep_few_meshes(run_out, num_frames)
+        accuracy = track_accuracy(model, read_track(run_out / "tracks" / "track_000.npz"), truth.params,
+                                  truth.keypoints_image)
+        rows.append(DemoRow(name, description, accuracy["body_mpjpe_mm"], accuracy["hand_mpjpe_mm"],
+                            accuracy["keypoints_px"], _mean_reproj(run_out / "summary.json"),
+                            report.steady_frames_per_second))
+    print(format_table(rows))
+    return rows

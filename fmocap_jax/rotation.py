@@ -154,3 +154,13 @@ def random_rotation_vectors(key: jax.Array, shape: tuple[int, ...], max_angle: f
     axis = jax.random.normal(k1, (*shape, 3))
     axis = axis / jnp.linalg.norm(axis, axis=-1, keepdims=True)
     return axis * jax.random.uniform(k2, (*shape, 1), maxval=max_angle)
+
+
+def perturb_rotations(key: jax.Array, rotvecs: Float[Array, "*batch 3"], degrees: float) -> Float[Array, "*batch 3"]:
+    """Each rotation vector composed (on the right) with a rotation of exactly `degrees` about a
+    uniformly random axis: a regressor-like error of known size, for synthetic data."""
+    axis = jax.random.normal(key, rotvecs.shape, rotvecs.dtype)
+    axis = axis / jnp.linalg.norm(axis, axis=-1, keepdims=True)
+    noise = jax.vmap(axis_angle_to_matrix)(axis.reshape(-1, 3) * jnp.deg2rad(jnp.asarray(degrees, rotvecs.dtype)))
+    base = jax.vmap(axis_angle_to_matrix)(rotvecs.reshape(-1, 3))
+    return jax.vmap(matrix_to_axis_angle)(base @ noise).reshape(rotvecs.shape)

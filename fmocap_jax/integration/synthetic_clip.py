@@ -22,7 +22,7 @@ from ..body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
 from ..camera import CropInfo, crop_to_image, project_body_weak_perspective
 from ..hand_model import HandParams
 from ..regressor_outputs import BodyPrediction, HandPrediction
-from ..rotation import axis_angle_to_matrix, matrix_to_axis_angle
+from ..rotation import axis_angle_to_matrix, matrix_to_axis_angle, perturb_rotations
 from .copy_paste import WholeBody
 from .keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
 from .kinematics import keypoints_3d
@@ -44,15 +44,6 @@ class SyntheticClip(NamedTuple):
     right_hand: HandPrediction
     hands_present: Bool[Array, "T 2"]
     observation: KeypointObservation
-
-
-def _perturb(key, rotvecs: Array, degrees: float) -> Array:
-    """Each rotation composed with a rotation of exactly `degrees` about a random axis."""
-    axis = jax.random.normal(key, rotvecs.shape, rotvecs.dtype)
-    axis = axis / jnp.linalg.norm(axis, axis=-1, keepdims=True)
-    noise = jax.vmap(axis_angle_to_matrix)(axis.reshape(-1, 3) * np.deg2rad(degrees))
-    base = jax.vmap(axis_angle_to_matrix)(rotvecs.reshape(-1, 3))
-    return jax.vmap(matrix_to_axis_angle)(base @ noise).reshape(rotvecs.shape)
 
 
 def _truth_params(model: SmplxModel, key, dtype) -> tuple[SmplxParams, Array, CropInfo]:
@@ -94,10 +85,10 @@ def _frame(model, keypoints: KeypointSet, key, dtype, noise_px, joint_error_deg,
     confidence = jnp.where(jax.random.uniform(keys[2], (keypoints.num_keypoints,)) < missing_fraction, 0.0, 1.0)
     observation = KeypointObservation(points=points, confidence=confidence.astype(dtype), crop=crop)
 
-    body_pose = _perturb(keys[3], truth.body_pose, joint_error_deg)
+    body_pose = perturb_rotations(keys[3], truth.body_pose, joint_error_deg)
     wrist_rows = np.array([skeleton.WRIST_JOINTS[s] - 1 for s in HAND_ORDER])
-    body_pose = body_pose.at[wrist_rows].set(_perturb(keys[4], truth.body_pose[wrist_rows], wrist_error_deg))
-    global_orient = _perturb(keys[5], truth.global_orient[None], min(joint_error_deg, 5.0))[0]
+    body_pose = body_pose.at[wrist_rows].set(perturb_rotations(keys[4], truth.body_pose[wrist_rows], wrist_error_deg))
+    global_orient = perturb_rotations(keys[5], truth.global_orient[None], min(joint_error_deg, 5.0))[0]
     rotmats = jax.vmap(axis_angle_to_matrix)(jnp.concatenate([global_orient[None], body_pose]))
     rotmats = jnp.concatenate([rotmats, jnp.broadcast_to(jnp.eye(3, dtype=dtype), (2, 3, 3))])
     betas = truth.betas + jax.random.normal(keys[6], truth.betas.shape, dtype) * 0.2
@@ -109,9 +100,9 @@ def _frame(model, keypoints: KeypointSet, key, dtype, noise_px, joint_error_deg,
     hands = []
     for i, side in enumerate(HAND_ORDER):
         wrist_global = truth_wrists[i]
-        orient = _perturb(keys[8], matrix_to_axis_angle(wrist_global)[None], hand_orient_error_deg)[0]
+        orient = perturb_rotations(keys[8], matrix_to_axis_angle(wrist_global)[None], hand_orient_error_deg)[0]
         fingers = truth.left_hand_pose if side == "left" else truth.right_hand_pose
-        fingers = _perturb(jax.random.fold_in(keys[9], i), fingers, finger_error_deg)
+        fingers = perturb_rotations(jax.random.fold_in(keys[9], i), fingers, finger_error_deg)
         hands.append(HandPrediction(camera=jnp.asarray([5.0, 0.0, 0.0], dtype),
                                     params=HandParams(global_orient=orient, hand_pose=fingers, betas=truth.betas)))
     truth_wb = WholeBody(params=truth, camera=camera, hands_used=jnp.ones(2, bool))

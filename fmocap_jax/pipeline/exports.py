@@ -1,0 +1,309 @@
+"""The run's outputs, built from its per-frame records once every frame is done.
+
+* tracks: people linked across frames (`tracking.link_tracks`, deterministic, so a resumed run
+  links the same tracks);
+* per track `tracks/track_{id:03d}.npz`: the motion over the track's frames (SMPL-X parameters,
+  body camera and crop, the 127 joints in image pixels), smoothed over time with the paper's
+  kernel when asked (`smooth_whole_body`; a track's missing frames get zero weight);
+* `--export bvh`: `tracks/track_{id:03d}.bvh` (55 joints, the model's rest offsets, centimetres,
+  y up); the weak-perspective camera has no depth, so the root moves in the image plane only,
+  with the track's first frame at the origin's height and metres from the camera's scale;
+* `--export obj,glb`: `meshes/{frame}_track{id:03d}.{obj,glb}`, in the BVH's frame (y up, metres,
+  the root moved as the BVH moves it), for animation tools;
+* `--export pkl`: `pkl/{frame}_prediction_result.pkl`, FrankMocap's per-frame layout
+  (`pred_output_list`);
+* `summary.json`; `--render`: `render.mp4` or `render/{i:06d}.png`, the meshes over each frame
+  and a side view.
+"""
+
+from __future__ import annotations
+
+import pickle
+from collections import defaultdict
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .. import skeleton
+from ..atomic_files import atomic_write, atomic_write_bytes, atomic_write_json
+from ..body_model import SmplxModel, SmplxParams, smplx_forward, smplx_joints
+from ..camera import CropInfo, body_camera_to_image
+from ..integration.copy_paste import WholeBody
+from ..integration.keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
+from ..integration.smoothing import smooth_whole_body
+from ..integration.wrist import wrist_global_rotmats
+from ..mesh_export import write_glb, write_obj
+from ..rotation import axis_angle_to_matrix, matrix_to_axis_angle
+from .detection import Detection
+from .records import PARAM_FIELDS, FrameRecord, read_frame_record, record_path
+from .tracking import link_tracks
+
+__all__ = ["DEFAULT_FPS", "finalize_run", "read_track"]
+
+DEFAULT_FPS = 30.0
+"""Frame rate assumed for image folders (BVH frame time, rendered video)."""
+_UPRIGHT = np.diag([1.0, -1.0, -1.0])  # image frame (y down) <-> model frame (y up): a half turn about x
+_BATCH = 16
+
+
+def _records(out: Path) -> list[FrameRecord]:
+    records, index = [], 0
+    while (record := read_frame_record(record_path(out, index))) is not None:
+        records.append(record)
+        index += 1
+    return records
+
+
+def _detections(record: FrameRecord, keypoint_set: KeypointSet) -> list[Detection]:
+    a = record.arrays
+    return [Detection(a["keypoints"][p].astype(np.float64), keypoint_set, a["body_box"][p],
+                      tuple(None if np.isnan(b).any() else b for b in a["hand_boxes"][p]))
+            for p in range(record.num_people)]
+
+
+@jax.jit
+def _posed_image(model: SmplxModel, params: SmplxParams, camera, scale, top_left):
+    """Vertices (V, 3) and the 127 joints (127, 3) of one person in image pixels (+ depth)."""
+    crop = CropInfo(scale, top_left)
+    out = smplx_forward(model, params)
+    return body_camera_to_image(out.vertices, camera, crop), body_camera_to_image(out.joints, camera, crop)
+
+
+@jax.jit
+def _vertices(model: SmplxModel, params: SmplxParams, camera, scale, top_left):
+    """Vertices (V, 3) of one person in the model frame, metres (camera and crop unused)."""
+    return smplx_forward(model, params).vertices
+
+
+@jax.jit
+def _joints_image(model: SmplxModel, params: SmplxParams, camera, scale, top_left):
+    return body_camera_to_image(smplx_joints(model, params), camera, CropInfo(scale, top_left))
+
+
+def _batched(fn, model, arrays: dict[str, np.ndarray]):
+    """`fn(model, params, camera, scale, top_left)` vmapped over frames in fixed batches of `_BATCH`."""
+    n = len(arrays["camera"])
+    vfn = jax.vmap(fn, in_axes=(None, 0, 0, 0, 0))
+    outs = []
+    for s in range(0, n, _BATCH):
+        idx = np.minimum(np.arange(s, s + _BATCH), n - 1)
+        params = SmplxParams(*(jnp.asarray(arrays[f][idx]) for f in PARAM_FIELDS))
+        out = vfn(model, params, jnp.asarray(arrays["camera"][idx]), jnp.asarray(arrays["crop_scale"][idx], jnp.float32),
+                  jnp.asarray(arrays["crop_top_left"][idx], jnp.float32))
+        outs.append(jax.tree.map(lambda x: np.asarray(x)[: min(_BATCH, n - s)], out))
+    return jax.tree.map(lambda *xs: np.concatenate(xs), *outs)
+
+
+def _smoothed(track: dict[str, np.ndarray], frames: np.ndarray) -> dict[str, np.ndarray]:
+    """The track's parameters and camera smoothed over time; gaps get zero weight."""
+    first, count = int(frames[0]), int(frames[-1] - frames[0] + 1)
+    rows = frames - first
+    dense = {}
+    for name in (*PARAM_FIELDS, "camera"):
+        values = np.repeat(track[name][:1], count, axis=0)
+        values[rows] = track[name]
+        dense[name] = values
+    weights = np.zeros(count, np.float32)
+    weights[rows] = 1.0
+    clip = WholeBody(params=SmplxParams(*(jnp.asarray(dense[f]) for f in PARAM_FIELDS)),
+                     camera=jnp.asarray(dense["camera"]), hands_used=jnp.zeros((count, 2), bool))
+    smooth = smooth_whole_body(clip, frame_weights=jnp.asarray(weights))
+    out = dict(track)
+    for name in PARAM_FIELDS:
+        out[name] = np.asarray(getattr(smooth.params, name))[rows].astype(track[name].dtype)
+    out["camera"] = np.asarray(smooth.camera)[rows].astype(track["camera"].dtype)
+    return out
+
+
+def _upright_params(track: dict[str, np.ndarray]) -> SmplxParams:
+    """The track's parameters with the global orientation turned from the image frame (y down) to
+    the model frame (y up), for BVH."""
+    rot = jax.vmap(lambda aa: _UPRIGHT @ axis_angle_to_matrix(aa))(jnp.asarray(track["global_orient"]))
+    fields = {f: track[f] for f in PARAM_FIELDS}
+    fields["global_orient"] = np.asarray(jax.vmap(matrix_to_axis_angle)(rot), np.float32)
+    return SmplxParams(**fields)
+
+
+def _root_translation(track: dict[str, np.ndarray], joints_image: np.ndarray) -> np.ndarray:
+    """(T, 3) metres: the pelvis's image motion relative to the first frame, over the first frame's
+    pixels per metre (`(S / 2) s`, S the crop side), y up, no depth."""
+    pelvis = joints_image[:, 0, :2]
+    side = 224.0 / track["crop_scale"][0]
+    pixels_per_metre = 0.5 * side * float(track["camera"][0, 0])
+    move = (pelvis - pelvis[:1]) / max(pixels_per_metre, 1e-6)
+    return np.stack([move[:, 0], -move[:, 1], np.zeros(len(move))], axis=1)
+
+
+def _frankmocap_person(wb: dict[str, np.ndarray], joints_image: np.ndarray, wrists_global: np.ndarray) -> dict:
+    """One person's `pred_output_list` entry in FrankMocap's keys (SMPL-X, numpy float32)."""
+    body_pose = np.concatenate([wb["global_orient"][None], wb["body_pose"], np.zeros((2, 3), np.float32)])
+    left_ids, right_ids = list(skeleton.LEFT_HAND_OPENPOSE_JOINTS), list(skeleton.RIGHT_HAND_OPENPOSE_JOINTS)
+    entry = {
+        "pred_body_pose": body_pose.reshape(1, 72),
+        "pred_betas": wb["betas"][None, :10],
+        "pred_camera": wb["camera"],
+        "pred_left_hand_pose": wb["left_hand_pose"].reshape(1, 45),
+        "pred_right_hand_pose": wb["right_hand_pose"].reshape(1, 45),
+        "pred_body_joints_img": joints_image,
+        "pred_lhand_joints_img": joints_image[left_ids],
+        "pred_rhand_joints_img": joints_image[right_ids],
+        "bbox_scale_ratio": float(wb["crop_scale"]),
+        "bbox_top_left": wb["crop_top_left"].astype(np.float32),
+    }
+    for side, row, g in (("left", skeleton.WRIST_JOINTS["left"] - 1, 0), ("right", skeleton.WRIST_JOINTS["right"] - 1, 1)):
+        entry[f"{side}_hand_local_orient_body"] = wb["body_pose"][row][None]
+        entry[f"{side}_hand_global_orient_body"] = wrists_global[g][None].astype(np.float32)
+    return {k: (v.astype(np.float32) if isinstance(v, np.ndarray) and v.dtype.kind == "f" else v)
+            for k, v in entry.items()}
+
+
+def read_track(path) -> dict[str, np.ndarray]:
+    """A `tracks/track_*.npz` as a dict of arrays."""
+    with np.load(path, allow_pickle=False) as data:
+        return {k: data[k] for k in data.files}
+
+
+def finalize_run(out: Path, model: SmplxModel, input_path: Path, options, mode: str,
+                 keypoint_set: KeypointSet | None, notes: list[str], source_fps: float | None) -> list[Path]:
+    """Build every output of a run from its records (see the module docstring); returns the files."""
+    records = _records(out)
+    fps = source_fps or DEFAULT_FPS
+    kset = keypoint_set or OPENPOSE_BODY25_HANDS
+    track_ids = link_tracks([_detections(r, kset) for r in records]) if keypoint_set is not None else \
+        [list(range(r.num_people)) for r in records]  # no keypoints: people in area order
+    members: dict[int, list[tuple[int, int]]] = defaultdict(list)
+    for f, ids in enumerate(track_ids):
+        for p, t in enumerate(ids):
+            members[t].append((f, p))
+    written: list[Path] = []
+    (out / "tracks").mkdir(exist_ok=True)
+    track_of_person: dict[tuple[int, int], tuple[int, int]] = {}
+    tracks_summary, track_data = [], {}
+    for t in sorted(members):
+        rows = members[t]
+        frames = np.array([f for f, _ in rows])
+        track = {k: np.stack([records[f].arrays[k][p] for f, p in rows]) for k in records[0].arrays}
+        if options.smooth and len(rows) > 1:
+            track = _smoothed(track, frames)
+        joints = _batched(_joints_image, model, track)
+        track_data[t] = (track, joints)
+        for i, (f, p) in enumerate(rows):
+            track_of_person[(f, p)] = (t, i)
+        path = out / "tracks" / f"track_{t:03d}.npz"
+        payload = {k: v for k, v in track.items() if k not in ("hand_boxes",)}
+        payload.update(frame_index=np.array([records[f].meta["index"] for f in frames]),
+                       frame_name=np.array([records[f].meta["name"] for f in frames]),
+                       joints_image=joints[..., :2].astype(np.float32), smoothed=np.array(bool(options.smooth)),
+                       keypoint_set=np.array(kset.name), fps=np.array(fps))
+
+        def write_npz(tmp, payload=payload):
+            with open(tmp, "wb") as fh:
+                np.savez(fh, **payload)
+
+        atomic_write(path, write_npz)
+        files = {"motion": path.name}
+        written.append(path)
+        if "bvh" in options.exports:
+            from ..bvh import write_bvh
+
+            bvh = out / "tracks" / f"track_{t:03d}.bvh"
+            write_bvh(bvh, model, _upright_params(track), fps, _root_translation(track, joints))
+            files["bvh"] = bvh.name
+            written.append(bvh)
+        tracks_summary.append({"id": t, "first_frame": int(records[frames[0]].meta["index"]),
+                               "last_frame": int(records[frames[-1]].meta["index"]), "num_frames": len(rows),
+                               "files": files})
+
+    mesh_kinds = [k for k in ("obj", "glb") if k in options.exports]
+    if mesh_kinds or options.render:
+        written += _meshes_and_render(out, model, input_path, options, records, track_of_person, track_data,
+                                      mesh_kinds, fps)
+    if "pkl" in options.exports:
+        written += _write_pickles(out, model, input_path, records, track_of_person, track_data)
+
+    summary = {
+        "input": str(input_path), "mode": mode, "detector": options.detector,
+        "keypoint_set": None if keypoint_set is None else keypoint_set.name, "smoothed": bool(options.smooth),
+        "notes": notes, "num_frames": len(records),
+        "frames": [], "tracks": tracks_summary,
+    }
+    for f, record in enumerate(records):
+        entry = {k: record.meta[k] for k in ("index", "name", "image_size", "problem", "people_skipped", "timings_s")}
+        entry["people"] = [dict(person, track_id=track_of_person[(f, p)][0])
+                           for p, person in enumerate(record.meta["people"])]
+        summary["frames"].append(entry)
+    atomic_write_json(out / "summary.json", summary)
+    written.append(out / "summary.json")
+    return written
+
+
+def _person_fields(track: dict[str, np.ndarray], i: int) -> dict[str, np.ndarray]:
+    return {k: v[i] for k, v in track.items()}
+
+
+def _meshes_and_render(out, model, input_path, options, records, track_of_person, track_data, mesh_kinds, fps):
+    from .overlay import FrameWriter, overlay_frame
+    from .sources import open_source
+
+    faces = np.asarray(model.faces)
+    written = []
+    by_track = defaultdict(list)
+    for (f, p), (t, i) in sorted(track_of_person.items()):
+        by_track[t].append((f, p, i))
+    if mesh_kinds:
+        (out / "meshes").mkdir(exist_ok=True)
+        for t, (track, joints) in track_data.items():
+            upright = {**track, **_upright_params(track)._asdict()}
+            verts = _batched(_vertices, model, upright) + _root_translation(track, joints)[:, None]
+            for f, _, i in by_track[t]:
+                for kind in mesh_kinds:
+                    path = out / "meshes" / f"{records[f].meta['name']}_track{t:03d}.{kind}"
+                    (write_obj if kind == "obj" else write_glb)(path, verts[i], faces)
+                    written.append(path)
+    if options.render:
+        image_vertices = {}  # (frame, person) -> (V, 3) image pixels + depth
+        for t, (track, _) in track_data.items():
+            verts, _ = _batched(_posed_image, model, track)
+            image_vertices.update({(f, p): verts[i] for f, p, i in by_track[t]})
+        target = out / ("render.mp4" if options.render == "mp4" else "render")
+        with FrameWriter(target, fps, options.render) as writer:
+            for frame in open_source(input_path).frames():
+                if frame.index >= len(records):
+                    break
+                if frame.image is None:
+                    continue
+                meshes = [(image_vertices[(frame.index, p)], faces) for p in range(records[frame.index].num_people)]
+                writer.write(overlay_frame(frame.image, meshes, side_view=options.side_view))
+        written.append(target)
+    return written
+
+
+def _write_pickles(out, model, input_path, records, track_of_person, track_data):
+    (out / "pkl").mkdir(exist_ok=True)
+    written = []
+    wrists = {}
+    for t, (track, joints) in track_data.items():
+        params = SmplxParams(*(jnp.asarray(track[f]) for f in PARAM_FIELDS))
+        rot = jax.vmap(wrist_global_rotmats)(params)  # (T, 2, 3, 3)
+        wrists[t] = np.asarray(jax.vmap(jax.vmap(matrix_to_axis_angle))(rot))
+    for f, record in enumerate(records):
+        people = []
+        for p in range(record.num_people):
+            t, i = track_of_person[(f, p)]
+            track, joints = track_data[t]
+            people.append(_frankmocap_person(_person_fields(track, i), joints[i], wrists[t][i]))
+        a = record.arrays
+        payload = {
+            "demo_type": "frank", "smpl_type": "smplx", "image_path": str(input_path),
+            "frame_name": record.meta["name"],
+            "body_bbox_list": [a["body_box"][p].astype(np.float32) for p in range(record.num_people)],
+            "hand_bbox_list": [{side: (None if np.isnan(a["hand_boxes"][p][h]).any() else a["hand_boxes"][p][h].astype(np.float32))
+                                for h, side in enumerate(("left_hand", "right_hand"))} for p in range(record.num_people)],
+            "save_mesh": False, "pred_output_list": people,
+        }
+        path = out / "pkl" / f"{record.meta['name']}_prediction_result.pkl"
+        atomic_write_bytes(path, pickle.dumps(payload, protocol=4))
+        written.append(path)
+    return written

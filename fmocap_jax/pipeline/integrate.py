@@ -1,0 +1,143 @@
+"""The integration stage of the pipeline: each person's whole body from its module predictions.
+
+`copy-paste` runs `copy_and_paste` (paper eq. 7-8); `optimize` runs `fit_whole_body_frames`
+(paper eq. 9, 20 Levenberg-Marquardt steps) from copy-and-paste without Γ under the prior with Γ.
+People are batched over a chunk of frames and padded to a multiple of `FIT_BATCH`, so one compiled
+program serves every chunk (compiling the fit takes ~30 s on 2 cores; a new batch size would
+compile again).
+
+The fit's weights follow what ran: an untrained module's prediction (the mean pose or mean hand,
+`modules.py`) is a poor prior, so its prior weights are lowered (`fit_weights`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+from ..body_model import SmplxModel, full_pose, shape_coefficients
+from ..integration.copy_paste import WholeBody, copy_and_paste
+from ..integration.keypoints import KeypointSet
+from ..integration.kinematics import keypoints_3d
+from ..integration.objective import FitWeights, KeypointObservation, mean_reprojection_px
+from ..integration.optimize import FitConfig, fit_whole_body_frames
+from .modules import PersonPrediction
+
+__all__ = ["FIT_BATCH", "IntegrationResult", "fit_weights", "integrate_people", "observation_of"]
+
+FIT_BATCH = 8
+"""People per compiled integration batch (padded)."""
+
+
+class IntegrationResult(NamedTuple):
+    """One person's integrated whole body (numpy arrays)."""
+
+    whole_body: WholeBody
+    reproj_px: float | None
+    """Mean 2D error (original-image pixels) over the observed keypoints; None without keypoints."""
+    reproj_px_init: float | None
+    """The same for the optimisation's start (copy-and-paste without Γ); None in copy-paste mode."""
+
+
+def fit_weights(body_trained: bool, hand_trained: bool) -> FitWeights:
+    """The objective's weights for what ran: `FitWeights()` with trained modules; with an untrained
+    body module the body-pose prior drops to 1 (from 100), with untrained hands the finger prior to 1
+    (from 10) and the hand-orientation prior to 0 (the mean hand has no orientation)."""
+    defaults = FitWeights()
+    return FitWeights(
+        body_pose=defaults.body_pose if body_trained else 1.0,
+        hand_pose=defaults.hand_pose if hand_trained else 1.0,
+        hand_orient=defaults.hand_orient if hand_trained else 0.0,
+    )
+
+
+def observation_of(keypoints: np.ndarray, prediction: PersonPrediction) -> KeypointObservation:
+    """The fit's observation of one person: (K, 3) `(x, y, confidence)` keypoints and the body crop."""
+    crop = type(prediction.body_crop)(*(np.asarray(a, np.float32) for a in prediction.body_crop))
+    return KeypointObservation(points=np.asarray(keypoints[:, :2], np.float32),
+                               confidence=np.asarray(keypoints[:, 2], np.float32), crop=crop)
+
+
+def _stack(items: Sequence, size: int):
+    """Stack pytrees along a new leading axis, padded to `size` with copies of the first."""
+    items = list(items) + [items[0]] * (size - len(items))
+    return jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs]), *items)
+
+
+@jax.jit
+def _copy_paste_batch(model: SmplxModel, body, left, right, present) -> WholeBody:
+    return jax.vmap(copy_and_paste, in_axes=(None, 0, 0, 0, 0))(model, body, left, right, present)
+
+
+@jax.jit
+def _copy_paste_init_batch(model: SmplxModel, body, left, right, present) -> WholeBody:
+    paste = lambda b, lh, rh, p: copy_and_paste(model, b, lh, rh, p, convert_wrists=False)  # noqa: E731
+    return jax.vmap(paste)(body, left, right, present)
+
+
+def _reprojection_batch(model: SmplxModel, keypoint_set: KeypointSet, whole_body: WholeBody, observation):
+    ids = tuple(keypoint_set.model_joint_ids)
+
+    def one(wb: WholeBody, obs: KeypointObservation):
+        joints = keypoints_3d(model, full_pose(model, wb.params), shape_coefficients(wb.params), ids)
+        return mean_reprojection_px(joints, wb.camera, obs, keypoint_set)
+
+    return jax.vmap(one)(whole_body, observation)
+
+
+_reprojection_batch = jax.jit(_reprojection_batch, static_argnums=1)
+
+
+def _finite(x) -> float | None:
+    x = float(x)
+    return x if np.isfinite(x) else None
+
+
+def integrate_people(
+    model: SmplxModel,
+    mode: str,
+    predictions: Sequence[PersonPrediction],
+    observations: Sequence[KeypointObservation] | None,
+    config: FitConfig | None = None,
+) -> list[IntegrationResult]:
+    """Integrate a chunk's people.
+
+    Args:
+      model: the body model.
+      mode: "copy-paste" or "optimize".
+      predictions: the people's module predictions.
+      observations: their keypoints (`observation_of`), or None (no detector keypoints: copy-paste
+        only, no reprojection error).
+      config: the fit's configuration (its keypoint set must be the observations'); required for
+        "optimize".
+    Returns:
+      One `IntegrationResult` per person, in order.
+    """
+    if not predictions:
+        return []
+    n = len(predictions)
+    size = -(-n // FIT_BATCH) * FIT_BATCH
+    batch = _stack([(p.body, p.left_hand, p.right_hand, p.hands_present) for p in predictions], size)
+    prior = _copy_paste_batch(model, *batch)
+    if mode == "copy-paste":
+        final, init_reproj = prior, None
+        reproj = (_reprojection_batch(model, config.keypoints, prior, _stack(observations, size))
+                  if observations is not None else None)
+    elif mode == "optimize":
+        if observations is None or config is None:
+            raise ValueError("the optimisation needs keypoints and a FitConfig")
+        init = _copy_paste_init_batch(model, *batch)
+        result = fit_whole_body_frames(model, config, prior, init, _stack(observations, size))
+        final, reproj, init_reproj = result.whole_body, result.reproj_px_final, result.reproj_px_init
+    else:
+        raise ValueError(f"mode must be 'copy-paste' or 'optimize', got {mode!r}")
+    final = jax.tree.map(np.asarray, final)
+    out = []
+    for i in range(n):
+        wb = jax.tree.map(lambda x: x[i], final)
+        out.append(IntegrationResult(wb, None if reproj is None else _finite(reproj[i]),
+                                     None if init_reproj is None else _finite(init_reproj[i])))
+    return out

@@ -1,0 +1,244 @@
+"""The regression stage of the pipeline: each person's body module and two hand modules.
+
+For every detected person (paper section 4.1):
+
+1. the body crop from the body box (`preprocess.body_crop`) and the body module (SPIN HMR);
+2. the hand boxes: from the detector's hand keypoints, or (FrankMocap's fast mode, and as a
+   fallback where the detector gave none) from the body module's SMPL-X hand joints projected into
+   the image (`detection.hand_box_from_points`);
+3. the hand crops (`preprocess.hand_crop`, left hands mirrored) and the hand module, whose left-hand
+   outputs are un-flipped (`preprocess.unflip_left_hand_output`).
+
+The networks run batched over all people of a chunk of frames, padded to a multiple of
+`BATCH_QUANTUM` crops so that a handful of compiled shapes serve every chunk.
+
+**Without weights** a module is untrained, so its prediction is replaced by the mean: the body by
+the rest pose standing upright and facing the camera, with the body camera fitted in closed form to
+the torso and leg keypoints (`mean_body_prediction`); each hand by the model's mean hand. Such a
+run is meant to be fitted to the keypoints (the optimisation of paper section 3.4); `modules`
+records what ran for every person.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+from collections.abc import Sequence
+from typing import NamedTuple
+
+import jax
+import numpy as np
+
+from .. import skeleton
+from ..body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
+from ..camera import CropInfo
+from ..hand_model import HandParams
+from ..integration.keypoints import KeypointSet
+from ..integration.kinematics import keypoints_3d
+from ..preprocess import body_crop, hand_crop, unflip_left_hand_output
+from ..regressor_outputs import BodyPrediction, HandPrediction, body_prediction_joints_image
+from ..regressors import BodyRegressor, HandRegressor, body_regressor, hand_regressor
+from .detection import Detection, hand_box_from_points
+from .sources import Frame
+
+__all__ = [
+    "BATCH_QUANTUM",
+    "MEAN_BODY_CAMERA_PARTS",
+    "NetworkRegressors",
+    "PersonPrediction",
+    "mean_body_prediction",
+    "mean_hand_prediction",
+]
+
+BATCH_QUANTUM = 4
+"""Network batches are padded to a multiple of this many crops."""
+MEAN_BODY_CAMERA_PARTS = ("neck", "right_hip", "left_hip", "right_knee", "left_knee", "right_ankle",
+                          "left_ankle", "pelvis", "right_shoulder", "left_shoulder")
+"""SMPL-X joints whose keypoints place the untrained body's camera (the arms are left out: the rest
+pose's arms are spread, the person's rarely are)."""
+_UPRIGHT = np.diag([1.0, -1.0, -1.0])  # model (y up) -> image (y down): a half turn about x
+
+
+class PersonPrediction(NamedTuple):
+    """The regression stage's output for one person in one frame (numpy arrays)."""
+
+    body: BodyPrediction
+    left_hand: HandPrediction
+    """Un-flipped (left-hand convention), as `copy_and_paste` takes it."""
+    right_hand: HandPrediction
+    hands_present: np.ndarray
+    """(2,) bool, left / right: whether a hand box was found (and, with weights, regressed)."""
+    body_crop: CropInfo
+    hand_boxes: tuple[np.ndarray | None, np.ndarray | None]
+    """Left / right `(x, y, w, h)` image pixels, or None."""
+    modules: tuple[str, ...]
+    """What ran: `body_regressor` or `body_mean_pose`, `{side}_hand_regressor` or `{side}_hand_mean`,
+    and `fast_hand_boxes` where the boxes came from the body module."""
+
+
+def mean_hand_prediction(dtype=np.float32) -> HandPrediction:
+    """The untrained hand module's prediction: the model's mean hand (zero offsets), FrankMocap's
+    initial hand camera `[5, 0, 0]`, identity wrist orientation (ignored: the pipeline gives an
+    untrained hand no orientation prior), zero betas."""
+    return HandPrediction(camera=np.array([5.0, 0.0, 0.0], dtype),
+                          params=HandParams(np.zeros(3, dtype), np.zeros((15, 3), dtype), np.zeros(10, dtype)))
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _rest_keypoints(model: SmplxModel, ids: tuple[int, ...]) -> jax.Array:
+    params = SmplxParams.zeros(model)
+    return keypoints_3d(model, full_pose(model, params), shape_coefficients(params), ids)
+
+
+def mean_body_prediction(
+    model: SmplxModel, keypoints: np.ndarray, keypoint_set: KeypointSet, crop: CropInfo
+) -> BodyPrediction:
+    """The untrained body module's prediction: the rest pose upright and facing the camera.
+
+    The camera `[s, tx, ty]` is the least-squares 2D scale and translation taking the rest pose's
+    torso and leg keypoints (`MEAN_BODY_CAMERA_PARTS`) onto the detected ones, confidence-weighted,
+    in the body crop's normalised coordinates (`u / 112 - 1`).
+
+    Args:
+      model: the body model.
+      keypoints: (K, 3) `(x, y, confidence)` image pixels in `keypoint_set` order.
+      keypoint_set: the detector's keypoint set.
+      crop: the body crop.
+    Returns:
+      `BodyPrediction` (float32): rotmats (24, 3, 3) (joint 0 the half turn about x, the rest
+      identity), zero betas, the fitted camera (s = 0.9, t = 0 when fewer than two keypoints are usable).
+    """
+    wanted = {skeleton.JOINT_NAMES.index(name) for name in MEAN_BODY_CAMERA_PARTS}
+    rows = [i for i, j in enumerate(keypoint_set.joint_ids) if j in wanted]
+    ids = tuple(keypoint_set.model_joint_ids[rows].tolist())
+    model_xy = (np.asarray(_rest_keypoints(model, ids), np.float64) @ _UPRIGHT.T)[:, :2]
+    ratio, top_left = float(np.asarray(crop.scale_ratio)), np.asarray(crop.top_left, np.float64)
+    image_xy = (keypoints[rows, :2] - top_left) * ratio / 112.0 - 1.0  # normalised crop coordinates
+    weight = np.where(np.isfinite(image_xy).all(axis=1), keypoints[rows, 2], 0.0)
+    camera = np.array([0.9, 0.0, 0.0])
+    if np.count_nonzero(weight > 0) >= 2:
+        w = weight / weight.sum()
+        mean_m, mean_i = w @ model_xy, w @ np.nan_to_num(image_xy)
+        dm, di = model_xy - mean_m, np.nan_to_num(image_xy) - mean_i
+        denom = float(w @ np.sum(dm * dm, axis=1))
+        if denom > 1e-12:
+            s = max(float(w @ np.sum(dm * di, axis=1)) / denom, 1e-3)
+            camera = np.array([s, *(mean_i - s * mean_m)])
+    rotmats = np.broadcast_to(np.eye(3), (24, 3, 3)).copy()
+    rotmats[0] = _UPRIGHT
+    return BodyPrediction(rotmats=rotmats.astype(np.float32), betas=np.zeros(10, np.float32),
+                          camera=camera.astype(np.float32))
+
+
+def _padded(crops: list[np.ndarray]) -> np.ndarray:
+    n = len(crops)
+    size = -(-n // BATCH_QUANTUM) * BATCH_QUANTUM
+    batch = np.zeros((size, *crops[0].shape), np.float32)
+    batch[:n] = np.stack(crops)
+    return batch
+
+
+@jax.jit
+def _hand_joints_image(model: SmplxModel, body: BodyPrediction, crop: CropInfo) -> jax.Array:
+    joints = body_prediction_joints_image(model, body, crop)
+    ids = np.array([skeleton.LEFT_HAND_OPENPOSE_JOINTS, skeleton.RIGHT_HAND_OPENPOSE_JOINTS])
+    return joints[ids]  # (2, 21, 2)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class NetworkRegressors:
+    """FrankMocap's body and hand modules (either may be None: untrained, see the module docstring).
+
+    Attributes:
+      model: the body model.
+      body: the body network, or None.
+      hand: the hand network, or None.
+      fast_hand_boxes: hand boxes from the body module's hand joints (FrankMocap's fast mode) even
+        where the detector has hand keypoints. Needs the body network.
+    """
+
+    model: SmplxModel
+    body: BodyRegressor | None = None
+    hand: HandRegressor | None = None
+    fast_hand_boxes: bool = False
+
+    @property
+    def body_trained(self) -> bool:
+        return self.body is not None
+
+    @property
+    def hand_trained(self) -> bool:
+        return self.hand is not None
+
+    def predict(self, frames: Sequence[tuple[Frame, Sequence[Detection]]]) -> list[list[PersonPrediction | None]]:
+        """Every person of a chunk of frames: `frames` is `[(frame, detections), ...]`.
+
+        Returns, per frame, per detection, its `PersonPrediction`, or None where the body crop was
+        rejected (a box too small or outside the image, `preprocess.body_crop`).
+        """
+        images = [frame.image for frame, _ in frames]
+        people = [(f, d, det) for f, (_, dets) in enumerate(frames) for d, det in enumerate(dets)]
+        crops = [body_crop(images[f], det.body_box) for f, _, det in people]
+        kept = [i for i, c in enumerate(crops) if c is not None]
+        bodies = self._bodies([people[i][2] for i in kept], [crops[i] for i in kept])
+        hand_jobs = []  # (person slot, side index, crop, info)
+        predictions = {}
+        for slot, i in enumerate(kept):
+            f, _, det = people[i]
+            info = crops[i][1]
+            modules = ["body_regressor" if self.body is not None else "body_mean_pose"]
+            boxes = list(det.hand_boxes)
+            if self.body is not None and (self.fast_hand_boxes or None in boxes):
+                projected = np.asarray(_hand_joints_image(self.model, bodies[slot], info))
+                for h in range(2):
+                    if self.fast_hand_boxes or boxes[h] is None:
+                        points = np.concatenate([projected[h], np.ones((21, 1))], axis=1)
+                        boxes[h] = hand_box_from_points(points, images[f].shape)
+                modules.append("fast_hand_boxes")
+            for h, side in enumerate(("left", "right")):
+                if boxes[h] is None:
+                    continue
+                crop = hand_crop(images[f], boxes[h], side) if self.hand is not None else None
+                if self.hand is not None and crop is None:
+                    boxes[h] = None
+                    continue
+                hand_jobs.append((slot, h, crop))
+            predictions[i] = (slot, info, tuple(boxes), modules)
+        hands = self._hands(hand_jobs)
+        out: list[list[PersonPrediction | None]] = [[None] * len(dets) for _, dets in frames]
+        for i, (slot, info, boxes, modules) in predictions.items():
+            f, d, _ = people[i]
+            hand_pred = [mean_hand_prediction(), mean_hand_prediction()]
+            present = np.zeros(2, bool)
+            for (job_slot, h, _), pred in zip(hand_jobs, hands):
+                if job_slot == slot:
+                    hand_pred[h], present[h] = pred, True
+            for h, side in enumerate(("left", "right")):
+                if present[h]:
+                    modules.append(f"{side}_hand_regressor" if self.hand is not None else f"{side}_hand_mean")
+            out[f][d] = PersonPrediction(bodies[slot], hand_pred[0], hand_pred[1], present, info, boxes,
+                                         tuple(modules))
+        return out
+
+    def _bodies(self, detections: list[Detection], crops: list[tuple[np.ndarray, CropInfo]]) -> list[BodyPrediction]:
+        if not crops:
+            return []
+        if self.body is None:
+            return [mean_body_prediction(self.model, det.keypoints, det.keypoint_set, info)
+                    for det, (_, info) in zip(detections, crops)]
+        rotmats, betas, camera = (np.asarray(a) for a in body_regressor(self.body, _padded([c for c, _ in crops])))
+        return [BodyPrediction(rotmats[i], betas[i], camera[i]) for i in range(len(crops))]
+
+    def _hands(self, jobs: list[tuple[int, int, tuple[np.ndarray, CropInfo] | None]]) -> list[HandPrediction]:
+        if not jobs:
+            return []
+        if self.hand is None:
+            return [mean_hand_prediction() for _ in jobs]
+        vectors = np.asarray(hand_regressor(self.hand, _padded([crop for _, _, (crop, _) in jobs])))[: len(jobs)]
+        out = []
+        for (_, h, _), vector in zip(jobs, vectors):
+            vector = unflip_left_hand_output(vector) if h == 0 else vector
+            out.append(HandPrediction(camera=vector[:3], params=HandParams(
+                global_orient=vector[3:6], hand_pose=vector[6:51].reshape(15, 3), betas=vector[51:61])))
+        return out
+

@@ -1,0 +1,393 @@
+"""`fmocap run`: images or a video in, per-track whole-body SMPL-X motion out.
+
+Per chunk of `RunOptions.chunk` frames (streamed: only one chunk's images are in memory):
+
+    decode -> detect (OpenPose JSON, MediaPipe, or none) -> regress (body + hand modules,
+    `modules.py`) -> integrate (copy-and-paste or the optimisation, `integrate.py`) -> write one
+    record per frame (`records.py`, atomic)
+
+then, over the records: link people into tracks (`tracking.py`), smooth each track (optional,
+paper section 4.1), write the per-track motion, BVH, meshes and FrankMocap-style pickles
+(`exports.py`), `summary.json`, and optionally render the meshes over the frames (a second pass
+over the input, `overlay.py`).
+
+Chunks start at multiples of `chunk`, so a resumed run (`--resume`) recomputes the chunk it was
+stopped in with the same batches as an uninterrupted run and produces the same outputs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import sys
+import time
+import warnings
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ..atomic_files import atomic_write_json
+from ..body_model import SmplxModel, load_smplx
+from ..errors import FmocapError
+from ..integration.keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
+from ..integration.optimize import FitConfig
+from .detection import Detection
+from .integrate import fit_weights, integrate_people, observation_of
+from .modules import NetworkRegressors, PersonPrediction
+from .records import PARAM_FIELDS, FrameRecord, read_frame_record, record_path, write_frame_record
+from .sources import Frame, open_source
+
+__all__ = ["MODES", "DETECTORS", "EXPORTS", "RunOptions", "RunReport", "run_pipeline"]
+
+MODES = ("copy-paste", "optimize")
+DETECTORS = ("openpose", "mediapipe", "none")
+EXPORTS = ("obj", "glb", "bvh", "pkl")
+STAGES = ("decode", "detect", "regress", "integrate", "write")
+UNTRAINED_NOTE = ("no {what} weights given: the {what} module is untrained, so each person starts from the "
+                  "mean pose and is fitted to the keypoints (paper section 3.4)")
+
+
+@dataclasses.dataclass(frozen=True)
+class RunOptions:
+    """What `run_pipeline` does (the `fmocap run` options)."""
+
+    mode: str = "copy-paste"
+    detector: str = "openpose"
+    keypoints: Path | None = None
+    """OpenPose JSON folder (`--detector openpose`)."""
+    smplx_model: Path | None = None
+    """SMPL-X model file; None: the embedded synthetic model."""
+    body_checkpoint: Path | None = None
+    hand_checkpoint: Path | None = None
+    hand_mean: Path | None = None
+    """`mean_mano_params.pkl`, for FrankMocap's `.pth` hand checkpoint."""
+    fast_hand_boxes: bool = False
+    """Hand boxes from the body module's hand joints (FrankMocap's fast mode)."""
+    smooth: bool = False
+    render: str | None = None
+    """None, "mp4" or "png"."""
+    side_view: bool = True
+    exports: tuple[str, ...] = ()
+    """A subset of `EXPORTS`."""
+    max_people: int | None = None
+    resume: bool = False
+    chunk: int = 8
+    """Frames decoded, regressed and integrated together."""
+    hand_pose_dims: int = 6
+    """Finger coordinates fitted per hand (`FitConfig.hand_pose_dims`)."""
+    progress: bool = True
+
+    def check(self) -> None:
+        """Raise `FmocapError` (one line) for an inconsistent set of options."""
+        if self.mode not in MODES:
+            raise FmocapError(f"--mode must be one of {', '.join(MODES)}, got {self.mode!r}")
+        if self.detector not in DETECTORS:
+            raise FmocapError(f"--detector must be one of {', '.join(DETECTORS)}, got {self.detector!r}")
+        if self.detector == "openpose" and self.keypoints is None:
+            raise FmocapError("--detector openpose needs --keypoints DIR (OpenPose JSON files, one per frame)")
+        if self.detector != "openpose" and self.keypoints is not None:
+            raise FmocapError(f"--keypoints is for --detector openpose, not {self.detector}")
+        if self.detector == "none" and self.body_checkpoint is None:
+            raise FmocapError("--detector none needs --body-checkpoint (the boxes then come from nothing but "
+                              "the whole image and the body module)")
+        if self.detector == "none" and self.mode == "optimize":
+            raise FmocapError("--mode optimize fits to keypoints: use --detector openpose or mediapipe")
+        if self.fast_hand_boxes and self.body_checkpoint is None:
+            raise FmocapError("--fast-hand-boxes projects the body module's hands: it needs --body-checkpoint")
+        bad = sorted(set(self.exports) - set(EXPORTS))
+        if bad:
+            raise FmocapError(f"--export takes {','.join(EXPORTS)}; unknown: {','.join(bad)}")
+        if self.render not in (None, "mp4", "png"):
+            raise FmocapError(f"--render must be mp4 or png, got {self.render!r}")
+        if self.max_people is not None and self.max_people < 1:
+            raise FmocapError(f"--max-people must be at least 1, got {self.max_people}")
+        if self.chunk < 1:
+            raise FmocapError(f"--chunk must be at least 1, got {self.chunk}")
+        if not 0 <= self.hand_pose_dims <= 45:
+            raise FmocapError(f"--hand-pose-dims must be in 0..45, got {self.hand_pose_dims}")
+
+    def fingerprint(self, input_path: Path) -> dict:
+        """The options that decide the per-frame records (a resumed run must match them)."""
+        keys = ("mode", "detector", "keypoints", "smplx_model", "body_checkpoint", "hand_checkpoint", "hand_mean",
+                "fast_hand_boxes", "max_people", "chunk", "hand_pose_dims")
+        fp = {k: (None if getattr(self, k) is None else str(getattr(self, k))) for k in keys}
+        fp["input"] = str(Path(input_path).resolve())
+        return fp
+
+
+@dataclasses.dataclass
+class RunReport:
+    """What a run did."""
+
+    out_dir: Path
+    num_frames: int
+    frames_resumed: int
+    """Frames found finished and skipped (`--resume`)."""
+    seconds: dict[str, float]
+    """Wall time per stage (`STAGES`), this run's frames only."""
+    frames_per_second: float
+    """Frames processed by this run / the wall time of its per-frame stages (compiling included)."""
+    steady_frames_per_second: float
+    """The same after the first chunk (which compiles the programs); equal to `frames_per_second`
+    when there was only one chunk."""
+    written: list[Path]
+    notes: list[str]
+
+
+class _Progress:
+    """A one-line progress bar on stderr: frames done and frames per second."""
+
+    def __init__(self, total: int | None, enabled: bool):
+        self.total, self.enabled, self.start, self.done = total, enabled, time.perf_counter(), 0
+        self.tty = enabled and sys.stderr.isatty()
+        self._last_report = 0
+
+    def update(self, done: int, processed: int) -> None:
+        self.done = done
+        if not self.enabled:
+            return
+        rate = processed / max(time.perf_counter() - self.start, 1e-9)
+        total = "?" if self.total is None else str(self.total)
+        line = f"frames {done}/{total}  {rate:.2f} frames/s"
+        if self.tty:
+            width = 24
+            frac = 0.0 if not self.total else min(done / self.total, 1.0)
+            print(f"\r[{'#' * int(width * frac):<{width}}] {line}", end="", file=sys.stderr, flush=True)
+        elif self.total is None or done - self._last_report >= max(self.total // 10, 1) or done == self.total:
+            print(line, file=sys.stderr, flush=True)
+            self._last_report = done
+
+    def close(self) -> None:
+        if self.tty:
+            print(file=sys.stderr)
+
+
+def _load_regressors(options: RunOptions, model: SmplxModel) -> NetworkRegressors:
+    from ..regressors import load_frankmocap_body, load_frankmocap_hand
+
+    body = load_frankmocap_body(options.body_checkpoint) if options.body_checkpoint is not None else None
+    hand = (load_frankmocap_hand(options.hand_checkpoint, options.hand_mean)
+            if options.hand_checkpoint is not None else None)
+    return NetworkRegressors(model=model, body=body, hand=hand, fast_hand_boxes=options.fast_hand_boxes)
+
+
+def _make_detector(options: RunOptions, num_frames: int | None) -> tuple[Callable[[Frame], list[Detection] | None], KeypointSet | None, Callable[[], None]]:
+    """`(detect(frame) -> detections or None (no keypoints for it), keypoint set, close)`."""
+    if options.detector == "openpose":
+        from .openpose import OpenPoseFolder
+
+        folder = OpenPoseFolder(options.keypoints, num_frames)
+        return (lambda f: folder.detections(f.index, f.name, f.image.shape)), OPENPOSE_BODY25_HANDS, lambda: None
+    if options.detector == "mediapipe":
+        from ..integration.keypoints import MEDIAPIPE_HOLISTIC
+        from .mediapipe_detector import MediaPipeDetector
+
+        detector = MediaPipeDetector()
+        return (lambda f: detector(f.image)), MEDIAPIPE_HOLISTIC, detector.close
+    k = OPENPOSE_BODY25_HANDS.num_keypoints
+
+    def whole_image(f: Frame) -> list[Detection]:
+        h, w = f.image.shape[:2]
+        return [Detection(np.zeros((k, 3)), OPENPOSE_BODY25_HANDS, np.array([0.0, 0.0, w, h]), (None, None))]
+
+    return whole_image, None, lambda: None
+
+
+def _check_out_dir(out: Path, fingerprint: dict, resume: bool) -> None:
+    run_file = out / "run.json"
+    has_records = (out / "frames").is_dir() and any((out / "frames").glob("*.npz"))
+    if has_records and not resume:
+        raise FmocapError(f"{out} holds a previous run: pass --resume to continue it, or choose another --out")
+    if resume and run_file.is_file():
+        import json
+
+        try:
+            previous = json.loads(run_file.read_text())
+        except (OSError, ValueError):
+            previous = None
+        if previous != fingerprint:
+            raise FmocapError(f"{out} was made with other options or input than these; --resume needs the same ones")
+
+
+def _done_prefix(out: Path, chunk: int) -> int:
+    """Frames finished by an earlier run: the leading run of readable records, rounded down to a chunk."""
+    done = 0
+    while read_frame_record(record_path(out, done)) is not None:
+        done += 1
+    return done - done % chunk
+
+
+def _person_arrays(people: Sequence[dict], k: int, model: SmplxModel) -> dict[str, np.ndarray]:
+    """Stack the per-person arrays of a frame (leading axis P, possibly 0)."""
+    template = {
+        "keypoints": np.zeros((k, 3), np.float32), "body_box": np.zeros(4), "hand_boxes": np.full((2, 4), np.nan),
+        "camera": np.zeros(3, np.float32), "crop_scale": np.zeros((), np.float64), "crop_top_left": np.zeros(2),
+        "hands_used": np.zeros(2, bool), "reproj_px": np.zeros(()),
+    }
+    from ..body_model import SmplxParams
+
+    for name, value in SmplxParams.zeros(model)._asdict().items():
+        template[name] = np.zeros(value.shape, np.float32)
+    return {key: np.stack([np.asarray(p[key], value.dtype) for p in people]) if people
+            else np.zeros((0, *value.shape), value.dtype) for key, value in template.items()}
+
+
+def _box_list(box: np.ndarray | None) -> list[float] | None:
+    return None if box is None else [round(float(v), 3) for v in box]
+
+
+def run_pipeline(
+    input_path: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    options: RunOptions = RunOptions(),
+    *,
+    regressors=None,
+    model: SmplxModel | None = None,
+) -> RunReport:
+    """Run the whole pipeline (see the module docstring).
+
+    Args:
+      input_path: an image, a folder of images, or a video file.
+      out_dir: the output folder (created); see README "Outputs" for its layout.
+      options: the run's options.
+      regressors: an object with `predict(frames) -> per frame, per detection, PersonPrediction or
+        None`, `body_trained` and `hand_trained` (default: `NetworkRegressors` from the options'
+        checkpoints). The demo passes simulated regressors here.
+      model: the body model (default: loaded from `options.smplx_model`).
+    Returns:
+      A `RunReport`.
+    Raises:
+      FmocapError: bad input (one line, naming the file).
+    """
+    options.check()
+    input_path, out = Path(input_path), Path(out_dir)
+    source = open_source(input_path)
+    model = load_smplx(options.smplx_model) if model is None else model
+    if regressors is None:
+        regressors = _load_regressors(options, model)
+    detect, keypoint_set, close_detector = _make_detector(options, source.num_frames)
+    notes = [UNTRAINED_NOTE.format(what=what) for what, trained in
+             (("body regressor", regressors.body_trained), ("hand regressor", regressors.hand_trained)) if not trained]
+    mode = options.mode
+    if mode == "copy-paste" and not regressors.body_trained:
+        mode = "optimize"
+        notes.append("--mode copy-paste without body weights would paste the mean pose: fitting instead (optimize)")
+    config = None
+    if keypoint_set is not None:
+        config = FitConfig(weights=fit_weights(regressors.body_trained, regressors.hand_trained),
+                           keypoints=keypoint_set, hand_pose_dims=options.hand_pose_dims)
+    for note in notes:
+        print(f"fmocap: note: {note}", file=sys.stderr)
+
+    fingerprint = options.fingerprint(input_path)
+    out.mkdir(parents=True, exist_ok=True)
+    _check_out_dir(out, fingerprint, options.resume)
+    atomic_write_json(out / "run.json", fingerprint)
+    start = _done_prefix(out, options.chunk) if options.resume else 0
+
+    seconds = dict.fromkeys(STAGES, 0.0)
+    progress = _Progress(source.num_frames, options.progress)
+    processed, first_chunk = 0, (0, 0.0)
+    k = (keypoint_set or OPENPOSE_BODY25_HANDS).num_keypoints
+    try:
+        frames_iter = source.frames(start)
+        while True:
+            t0 = time.perf_counter()
+            chunk: list[Frame] = []
+            for frame in frames_iter:
+                chunk.append(frame)
+                if len(chunk) == options.chunk:
+                    break
+            decode_s = time.perf_counter() - t0
+            seconds["decode"] += decode_s
+            if not chunk:
+                break
+            _process_chunk(chunk, out, model, mode, config, regressors, detect, options, k, seconds, decode_s)
+            if not processed:
+                first_chunk = (len(chunk), sum(seconds.values()))
+            processed += len(chunk)
+            progress.update(start + processed, processed)
+            if len(chunk) < options.chunk:
+                break
+    finally:
+        progress.close()
+        close_detector()
+    per_frame_time = sum(seconds.values())
+
+    from .exports import finalize_run
+
+    written = finalize_run(out, model, input_path, options, mode, keypoint_set, notes, source.fps)
+    rate = processed / per_frame_time if per_frame_time > 0 else 0.0
+    later_frames, later_time = processed - first_chunk[0], per_frame_time - first_chunk[1]
+    return RunReport(out_dir=out, num_frames=start + processed, frames_resumed=start, seconds=seconds,
+                     frames_per_second=rate,
+                     steady_frames_per_second=later_frames / later_time if later_frames and later_time > 0 else rate,
+                     written=written, notes=notes)
+
+
+def _process_chunk(chunk, out, model, mode, config, regressors, detect, options, k, seconds, decode_s) -> None:
+    t0 = time.perf_counter()
+    detections: list[list[Detection]] = []
+    problems: list[str | None] = []
+    for frame in chunk:
+        problem, dets = frame.problem, []
+        if frame.image is not None:
+            found = detect(frame)
+            if found is None:
+                problem = "no keypoint file matches this frame"
+            else:
+                dets = list(found)[: options.max_people] if options.max_people else list(found)
+        if problem is not None:
+            warnings.warn(f"frame {frame.index} ({frame.name}): {problem}", stacklevel=2)
+        detections.append(dets)
+        problems.append(problem)
+    t1 = time.perf_counter()
+    seconds["detect"] += t1 - t0
+
+    predicted = regressors.predict(list(zip(chunk, detections)))
+    t2 = time.perf_counter()
+    seconds["regress"] += t2 - t1
+
+    people: list[tuple[int, Detection, PersonPrediction]] = [
+        (f, det, pred) for f, dets in enumerate(detections) for det, pred in zip(dets, predicted[f]) if pred is not None]
+    observations = None
+    if config is not None:
+        observations = [observation_of(det.keypoints, pred) for _, det, pred in people]
+    results = integrate_people(model, mode, [p for _, _, p in people], observations, config)
+    t3 = time.perf_counter()
+    seconds["integrate"] += t3 - t2
+
+    per_frame = {f: [] for f in range(len(chunk))}
+    for (f, det, pred), result in zip(people, results):
+        per_frame[f].append((det, pred, result))
+    chunk_seconds = {"decode": decode_s, "detect": t1 - t0, "regress": t2 - t1, "integrate": t3 - t2}
+    timings = {stage: round(s / len(chunk), 5) for stage, s in chunk_seconds.items()}  # the chunk's share per frame
+    for f, frame in enumerate(chunk):
+        entries, meta_people = [], []
+        skipped = len(detections[f]) - len(per_frame[f])
+        for det, pred, result in per_frame[f]:
+            wb = result.whole_body
+            hand_boxes = np.array([b if b is not None else np.full(4, np.nan) for b in pred.hand_boxes])
+            entry = {"keypoints": det.keypoints if config is not None else np.zeros((k, 3)), "body_box": det.body_box,
+                     "hand_boxes": hand_boxes, "camera": wb.camera,
+                     "crop_scale": pred.body_crop.scale_ratio, "crop_top_left": pred.body_crop.top_left,
+                     "hands_used": wb.hands_used,
+                     "reproj_px": np.nan if result.reproj_px is None else result.reproj_px}
+            entry.update({name: getattr(wb.params, name) for name in PARAM_FIELDS})
+            entries.append(entry)
+            meta_people.append({
+                "bbox": _box_list(det.body_box),
+                "hand_boxes": {side: _box_list(b) for side, b in zip(("left", "right"), pred.hand_boxes)},
+                "modules": [*pred.modules, "copy_and_paste" if mode == "copy-paste" else "optimization"],
+                "reproj_px": None if result.reproj_px is None else round(result.reproj_px, 4),
+                "reproj_px_init": None if result.reproj_px_init is None else round(result.reproj_px_init, 4),
+            })
+        meta = {"index": frame.index, "name": frame.name,
+                "image_size": None if frame.image is None else list(frame.image.shape[:2]),
+                "problem": problems[f], "people_skipped": skipped,
+                "timings_s": timings}
+        meta["people"] = meta_people
+        tw = time.perf_counter()
+        write_frame_record(out, FrameRecord(meta, _person_arrays(entries, k, model)))
+        seconds["write"] += time.perf_counter() - tw

@@ -1,0 +1,239 @@
+"""Tests of the MediaPipe detector: the landmark mapping everywhere; the real models where mediapipe
+imports (`make test` runs this file again in .venv-detect, which has it).
+
+Real images: scikit-image's astronaut (512 x 512, shipped inside the package, no download), an
+upper-body portrait; its face, nose and shoulders were located once by eye. Its hands are not
+visible (MediaPipe finds none), so real hand detection is exercised on our own rendered body.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+
+from fmocap_jax.errors import FmocapError
+from fmocap_jax.integration.keypoints import MEDIAPIPE_HOLISTIC
+from fmocap_jax.pipeline import mediapipe_detector as mpd
+from fmocap_jax.pipeline.detection import detection_from_keypoints
+
+pytestmark = pytest.mark.filterwarnings("ignore:SymbolDatabase.GetPrototype:UserWarning")
+
+LEFT_HAND = slice(33, 54)
+RIGHT_HAND = slice(54, 75)
+
+
+def _pose(left_wrist=(0.7, 0.6), right_wrist=(0.3, 0.6), visibility=0.9) -> np.ndarray:
+    """(33, 3) normalised pose landmarks, all at the image centre but for the two wrists."""
+    pose = np.tile([0.5, 0.5, visibility], (33, 1))
+    pose[15, :2], pose[16, :2] = left_wrist, right_wrist
+    return pose
+
+
+def _hand(wrist, size=0.05) -> np.ndarray:
+    """(21, 2) normalised hand landmarks: the wrist, then the fingers spread over `size` above it."""
+    fingers = np.linspace([-size / 2, -size / 2], [size / 2, -size], 20)
+    return np.vstack([wrist, np.asarray(wrist) + fingers])
+
+
+# --- the mapping, without mediapipe -------------------------------------------------------------
+
+
+def test_pose_landmarks_scale_to_pixels_with_visibility_as_confidence():
+    rng = np.random.default_rng(0)
+    pose = rng.uniform(0.0, 1.0, (33, 3))
+    kp = mpd.holistic_keypoints(pose, [], [], (480, 640, 3))  # H 480, W 640
+    assert kp.shape == (MEDIAPIPE_HOLISTIC.num_keypoints, 3)
+    np.testing.assert_allclose(kp[:33, 0], pose[:, 0] * 640)
+    np.testing.assert_allclose(kp[:33, 1], pose[:, 1] * 480)
+    np.testing.assert_array_equal(kp[:33, 2], pose[:, 2])
+
+
+def test_missing_hands_have_zero_rows_and_no_boxes():
+    kp = mpd.holistic_keypoints(_pose(), [], [], (400, 400, 3))
+    np.testing.assert_array_equal(kp[33:], 0.0)
+    detection = detection_from_keypoints(kp, MEDIAPIPE_HOLISTIC, (400, 400, 3))
+    assert detection is not None and detection.hand_boxes == (None, None)
+
+
+def test_hands_go_to_the_nearer_pose_wrist_whatever_their_labels():
+    """Both labels claim the opposite side: the distances decide."""
+    shape = (300, 400, 3)
+    left, right = _hand((0.72, 0.62)), _hand((0.31, 0.58))
+    # Un-mirrored, "Right" means the person's left: these labels put hand 0 (at the left wrist)
+    # on the right and hand 1 on the left.
+    kp = mpd.holistic_keypoints(_pose(), [left, right], ["Left", "Right"], shape)
+    np.testing.assert_allclose(kp[LEFT_HAND, :2], left * [400, 300])
+    np.testing.assert_allclose(kp[RIGHT_HAND, :2], right * [400, 300])
+    np.testing.assert_array_equal(kp[33:, 2], 1.0)
+    # Order of the hands does not matter.
+    swapped = mpd.holistic_keypoints(_pose(), [right, left], ["Right", "Left"], shape)
+    np.testing.assert_array_equal(swapped, kp)
+
+
+def test_one_hand_takes_its_side_and_leaves_the_other_missing():
+    hand = _hand((0.29, 0.61))  # at the right wrist (image left: the person faces the camera)
+    kp = mpd.holistic_keypoints(_pose(), [hand], ["Left"], (500, 500, 3))
+    np.testing.assert_allclose(kp[RIGHT_HAND, :2], hand * 500)
+    np.testing.assert_array_equal(kp[LEFT_HAND], 0.0)
+    detection = detection_from_keypoints(kp, MEDIAPIPE_HOLISTIC, (500, 500, 3))
+    assert detection.hand_boxes[0] is None and detection.hand_boxes[1] is not None
+
+
+def test_unmirrored_labels_break_ties():
+    """Coincident pose wrists (hands together): MediaPipe's selfie label, swapped, decides."""
+    pose = _pose(left_wrist=(0.5, 0.6), right_wrist=(0.5, 0.6))
+    hand = _hand((0.52, 0.6))
+    for label, rows in (("Left", RIGHT_HAND), ("Right", LEFT_HAND)):
+        kp = mpd.holistic_keypoints(pose, [hand], [label], (200, 200, 3))
+        np.testing.assert_array_equal(kp[rows, 2], 1.0)
+    a, b = _hand((0.48, 0.6)), _hand((0.52, 0.6))  # mirror images about the shared wrist
+    assert mpd.assign_hands([a * 200, b * 200], ["Right", "Left"], pose[15:17, :2] * 200) == (0, 1)
+    assert mpd.assign_hands([a * 200, b * 200], ["Left", "Right"], pose[15:17, :2] * 200) == (1, 0)
+
+
+def test_unmirrored_side():
+    assert mpd.unmirrored_side("Left") == "right" and mpd.unmirrored_side("Right") == "left"
+    with pytest.raises(ValueError, match="'left'"):
+        mpd.unmirrored_side("left")
+
+
+def test_a_hand_far_from_both_wrists_is_dropped():
+    far = _hand((0.5, 0.1))  # 215 px from either wrist, 20 px across
+    near = _hand((0.7, 0.6))
+    kp = mpd.holistic_keypoints(_pose(), [far, near], ["Left", "Right"], (400, 400, 3))
+    np.testing.assert_array_equal(kp[RIGHT_HAND], 0.0)
+    np.testing.assert_allclose(kp[LEFT_HAND, :2], near * 400)
+    # Within MAX_WRIST_GAP hand sizes it is kept.
+    hand = _hand((0.3, 0.6 - 0.9 * mpd.MAX_WRIST_GAP * 0.05))
+    kp = mpd.holistic_keypoints(_pose(), [hand], ["Left"], (400, 400, 3))
+    np.testing.assert_array_equal(kp[RIGHT_HAND, 2], 1.0)
+
+
+def test_mapping_rejects_bad_shapes_and_counts():
+    with pytest.raises(ValueError, match=r"\(33, 3\)"):
+        mpd.holistic_keypoints(np.zeros((32, 3)), [], [], (10, 10, 3))
+    with pytest.raises(ValueError, match=r"\(21, 2\)"):
+        mpd.holistic_keypoints(_pose(), [np.zeros((21, 3))], ["Left"], (10, 10, 3))
+    with pytest.raises(ValueError, match="labels"):
+        mpd.holistic_keypoints(_pose(), [_hand((0.3, 0.6))], [], (10, 10, 3))
+    with pytest.raises(ValueError, match="at most 2"):
+        mpd.assign_hands([np.zeros((21, 2))] * 3, ["Left"] * 3, np.zeros((2, 2)))
+
+
+def test_without_mediapipe_the_detector_is_a_one_line_error(monkeypatch):
+    monkeypatch.setitem(sys.modules, "mediapipe", None)  # makes `import mediapipe` fail
+    with pytest.raises(FmocapError, match="`detect` extra") as info:
+        mpd.MediaPipeDetector()
+    assert "\n" not in str(info.value)
+
+
+# --- the real models ----------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def detector():
+    pytest.importorskip("mediapipe")
+    with mpd.MediaPipeDetector(static_image_mode=True) as det:
+        yield det
+
+
+@pytest.fixture(scope="module")
+def astronaut_bgr():
+    from skimage import data
+
+    return np.ascontiguousarray(data.astronaut()[:, :, ::-1])
+
+
+def _assert_valid_box(box, image_shape):
+    x, y, w, h = box
+    assert w >= 1 and h >= 1 and x >= 0 and y >= 0
+    assert x + w <= image_shape[1] + 1e-9 and y + h <= image_shape[0] + 1e-9
+
+
+def _assert_inside(point, box):
+    x, y, w, h = box
+    assert x <= point[0] <= x + w and y <= point[1] <= y + h, (point, box)
+
+
+def test_astronaut_face_and_shoulders(detector, astronaut_bgr):
+    (person,) = detector(astronaut_bgr)
+    kp = person.keypoints
+    assert person.keypoint_set is MEDIAPIPE_HOLISTIC and kp.shape == (75, 3)
+    nose, left_shoulder, right_shoulder = kp[0], kp[11], kp[12]
+    # By eye: the face spans x 165..290, y 20..185, the nose tip near (222, 128); the shoulders
+    # are at y ~ 240..300, the person's right on the image's left (she faces the camera).
+    assert 195 <= nose[0] <= 250 and 105 <= nose[1] <= 150 and nose[2] > 0.9
+    assert 250 <= left_shoulder[0] <= 370 and 200 <= left_shoulder[1] <= 320
+    assert 50 <= right_shoulder[0] <= 170 and 200 <= right_shoulder[1] <= 320
+    assert min(left_shoulder[2], right_shoulder[2]) > 0.9
+    _assert_valid_box(person.body_box, astronaut_bgr.shape)
+    for point in (nose, left_shoulder, right_shoulder):
+        _assert_inside(point, person.body_box)
+    assert person.hand_boxes == (None, None)  # her hands are out of view
+
+
+def test_pixel_coordinates_follow_width_and_mirroring(detector, astronaut_bgr):
+    nose = detector(astronaut_bgr)[0].keypoints[0, :2]
+    wide = np.full((512, 768, 3), 200, np.uint8)  # grey margin on the right: W != H
+    wide[:, :512] = astronaut_bgr
+    np.testing.assert_allclose(detector(wide)[0].keypoints[0, :2], nose, atol=8.0)
+    mirrored = detector(np.ascontiguousarray(astronaut_bgr[:, ::-1]))[0].keypoints[0, :2]
+    np.testing.assert_allclose(mirrored, [512 - nose[0], nose[1]], atol=8.0)
+
+
+def test_blank_image_has_no_person(detector):
+    assert detector(np.zeros((360, 480, 3), np.uint8)) == []
+    assert detector(np.full((360, 480, 3), 255, np.uint8)) == []
+
+
+def test_video_mode_tracks_a_still_person(astronaut_bgr):
+    pytest.importorskip("mediapipe")
+    with mpd.MediaPipeDetector(static_image_mode=False) as det:
+        noses = np.array([det(astronaut_bgr)[0].keypoints[0, :2] for _ in range(3)])
+    np.testing.assert_allclose(noses, noses[[0, 0, 0]], atol=8.0)  # tracking re-crops: a few px
+
+
+def test_detector_rejects_non_bgr_and_refuses_after_close(astronaut_bgr):
+    pytest.importorskip("mediapipe")
+    det = mpd.MediaPipeDetector()
+    with pytest.raises(ValueError, match="uint8 BGR"):
+        det(astronaut_bgr[:, :, 0])
+    det.close()
+    det.close()  # closing again does nothing
+    with pytest.raises(ValueError, match="closed"):
+        det(astronaut_bgr)
+
+
+def test_rendered_synthetic_body_is_found(detector, embedded_model_path):
+    """Our embedded body, front view in a T-pose with a skin colour: MediaPipe finds the person
+    (it may take the faceless front for a back and swap left and right, so sides are not checked)
+    and any hand it finds sits at a pose wrist."""
+    import jax
+
+    from fmocap_jax import demo_poses, render
+    from fmocap_jax.body_model import load_smplx, smplx_forward
+
+    model = load_smplx(embedded_model_path)
+    vertices = np.asarray(jax.jit(smplx_forward)(model, demo_poses.pose_params(model, "t_pose")).vertices)
+    size = (512, 512)
+    placed = render.orthographic_view(vertices, size=size)
+    image, mask = render.render_mesh(placed, np.asarray(model.faces), image=np.full((*size, 3), 235, np.uint8),
+                                     color=(0.55, 0.65, 0.85), return_mask=True)
+    (person,) = detector(image)
+    rows, cols = np.nonzero(mask)
+    x0, y0, w, h = person.body_box
+    inter_w = max(0.0, min(x0 + w, cols.max() + 1) - max(x0, cols.min()))
+    inter_h = max(0.0, min(y0 + h, rows.max() + 1) - max(y0, rows.min()))
+    mask_area = (cols.max() + 1 - cols.min()) * (rows.max() + 1 - rows.min())
+    assert inter_w * inter_h / (w * h + mask_area - inter_w * inter_h) > 0.6
+    nose = person.keypoints[0]
+    head_rows = rows.min() + 0.15 * (rows.max() - rows.min())  # the head: top 15% of the body
+    assert mask[int(nose[1]), int(nose[0])] and nose[1] < head_rows
+    for side, box in enumerate(person.hand_boxes):
+        if box is not None:
+            _assert_valid_box(box, image.shape)
+            wrist = person.keypoints[mpd.POSE_WRISTS[side], :2]
+            hand_wrist = person.keypoints[33 + 21 * side, :2]
+            assert np.linalg.norm(wrist - hand_wrist) < 0.05 * size[0]

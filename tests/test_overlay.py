@@ -1,0 +1,201 @@
+"""`--render` (`pipeline/overlay.py`): meshes over frames with a side view, and the frame writers."""
+
+import cv2
+import numpy as np
+import pytest
+import trimesh
+
+from fmocap_jax.pipeline.overlay import FrameWriter, overlay_frame, side_view_vertices
+from fmocap_jax.render import VIEW_BACKGROUND, render_mesh
+
+SIZE = (120, 160)
+
+
+def _background() -> np.ndarray:
+    rng = np.random.default_rng(0)
+    return rng.integers(40, 90, (*SIZE, 3), dtype=np.uint8)  # darker than any shaded mesh pixel
+
+
+def _sphere(centre, radius):
+    mesh = trimesh.creation.icosphere(subdivisions=3, radius=radius)
+    return np.asarray(mesh.vertices) + np.asarray(centre, np.float64), np.asarray(mesh.faces)
+
+
+def _square(x0, y0, x1, y1, z_left, z_right):
+    """A rectangle in the image frame whose depth goes linearly from z_left (at x0) to z_right."""
+    vertices = np.array([[x0, y0, z_left], [x1, y0, z_right], [x1, y1, z_right], [x0, y1, z_left]], np.float64)
+    return vertices, np.array([[0, 1, 2], [0, 2, 3]])
+
+
+def _pixel_distance_to(centre):
+    rows, cols = np.mgrid[:SIZE[0], :SIZE[1]]
+    return np.hypot(cols + 0.5 - centre[0], rows + 0.5 - centre[1])
+
+
+def test_mesh_lands_where_it_projects():
+    image = _background()
+    centre, radius = (60.0, 50.0, 0.0), 30.0
+    out = overlay_frame(image, [_sphere(centre, radius)], side_view=False)
+    assert out.shape == image.shape and out.dtype == np.uint8
+    changed = (out != image).any(axis=-1)
+    distance = _pixel_distance_to(centre)
+    assert changed[distance < radius - 2].all()
+    assert not changed[distance > radius + 1].any()
+    np.testing.assert_array_equal(image, _background())  # the input is not modified
+
+
+def test_alpha_blends_with_the_frame():
+    image = _background()
+    mesh = _sphere((80.0, 60.0, 0.0), 25.0)
+    opaque = overlay_frame(image, [mesh], side_view=False, alpha=1.0).astype(float)
+    blended = overlay_frame(image, [mesh], side_view=False, alpha=0.5).astype(float)
+    inside = _pixel_distance_to((80.0, 60.0)) < 23
+    np.testing.assert_allclose(blended[inside], 0.5 * opaque[inside] + 0.5 * image[inside], atol=1.0)
+
+
+@pytest.mark.parametrize("near", ["flat", "tilted"])
+def test_the_nearer_mesh_wins(near):
+    """Two overlapping rectangles, shaded differently (one faces the viewer, one is tilted): where
+    they overlap, the frame shows the nearer one, whichever is listed first."""
+    image = _background()
+    flat_z, tilted_z = (10.0, 60.0) if near == "flat" else (60.0, 10.0)
+    flat = _square(20, 20, 90, 90, flat_z, flat_z)
+    tilted = _square(60, 40, 140, 110, tilted_z - 30, tilted_z + 30)
+    both = overlay_frame(image, [flat, tilted], side_view=False, alpha=1.0)
+    alone = {name: overlay_frame(image, [mesh], side_view=False, alpha=1.0)
+             for name, mesh in (("flat", flat), ("tilted", tilted))}
+    overlap = (slice(45, 85), slice(65, 85))
+    assert np.abs(alone["flat"][overlap].astype(int) - alone["tilted"][overlap]).max() > 10  # distinguishable
+    np.testing.assert_array_equal(both[overlap], alone[near][overlap])
+    np.testing.assert_array_equal(both[5:15, 5:15], image[5:15, 5:15])
+
+
+def test_side_view_panel():
+    image = _background()
+    # A slab 20 px wide and 80 px deep: narrow from the front, wide from the side.
+    slab = trimesh.creation.box(extents=(20.0, 60.0, 80.0))
+    vertices = np.asarray(slab.vertices) + np.array([50.0, 60.0, 200.0])
+    out = overlay_frame(image, [(vertices, np.asarray(slab.faces))])
+    assert out.shape == (SIZE[0], 2 * SIZE[1], 3)
+    front = (out[:, :SIZE[1]] != image).any(axis=-1)
+    side = (out[:, SIZE[1]:] != np.asarray(VIEW_BACKGROUND, np.uint8)).any(axis=-1)
+    width = lambda mask: np.ptp(np.nonzero(mask.any(axis=0))[0]) + 1  # noqa: E731
+    height_rows = lambda mask: np.nonzero(mask.any(axis=1))[0]  # noqa: E731
+    assert width(front) == pytest.approx(20, abs=1) and width(side) == pytest.approx(80, abs=1)
+    np.testing.assert_array_equal(height_rows(side), height_rows(front))  # same height, lined up
+    assert np.nonzero(side.any(axis=0))[0].mean() == pytest.approx(SIZE[1] / 2, abs=1)  # centred
+
+
+def test_side_view_turns_depth_into_x_and_fits_the_panel():
+    vertices = np.array([[10.0, 5.0, 0.0], [30.0, 5.0, 100.0], [20.0, 50.0, 50.0]])
+    turned = side_view_vertices(vertices, (60, 80))
+    # Farther (larger z) is to the right; the image's right (larger x) becomes nearer.
+    assert turned[1, 0] > turned[0, 0] and turned[1, 2] < turned[0, 2]
+    assert np.ptp(turned[:, 0]) == pytest.approx(80 * 0.9)  # 100 px of depth scaled into the panel
+    assert turned[:, 0].mean() == pytest.approx(40.0)
+
+
+def test_no_people_leaves_the_frame_unchanged():
+    image = _background()
+    out = overlay_frame(image, [])
+    np.testing.assert_array_equal(out[:, :SIZE[1]], image)
+    assert (out[:, SIZE[1]:] == np.asarray(VIEW_BACKGROUND, np.uint8)).all()
+    np.testing.assert_array_equal(overlay_frame(image, [], side_view=False), image)
+
+
+def test_one_pass_equals_render_mesh_of_the_concatenation():
+    image = _background()
+    a, b = _sphere((50.0, 60.0, 0.0), 20.0), _sphere((70.0, 60.0, 10.0), 20.0)
+    vertices = np.concatenate([a[0], b[0]])
+    faces = np.concatenate([a[1], b[1] + len(a[0])])
+    np.testing.assert_array_equal(overlay_frame(image, [a, b], side_view=False),
+                                  render_mesh(vertices, faces, image=image, alpha=0.85))
+
+
+def _frames(count, size=(64, 96)):
+    rng = np.random.default_rng(1)
+    return [rng.integers(0, 256, (*size, 3), dtype=np.uint8) for _ in range(count)]
+
+
+def _video_frames(path):
+    capture = cv2.VideoCapture(str(path))
+    frames = []
+    while True:
+        ok, frame = capture.read()
+        if not ok:
+            break
+        frames.append(frame)
+    capture.release()
+    return frames
+
+
+def test_png_writer_round_trip(tmp_path):
+    frames = _frames(3)
+    with FrameWriter(tmp_path / "frames", fps=10, kind="png") as writer:
+        for frame in frames:
+            writer.write(frame)
+    names = sorted(p.name for p in (tmp_path / "frames").iterdir())
+    assert names == ["000000.png", "000001.png", "000002.png"]
+    for name, frame in zip(names, frames):
+        np.testing.assert_array_equal(cv2.imread(str(tmp_path / "frames" / name)), frame)
+
+
+def test_mp4_writer_round_trip_and_atomic(tmp_path):
+    target = tmp_path / "videos" / "out.mp4"  # the folder is created
+    frames = [np.full((64, 96, 3), 20 * i, np.uint8) for i in range(5)]
+    writer = FrameWriter(target, fps=12)
+    for frame in frames:
+        writer.write(frame)
+    assert not target.exists()  # nothing at the target until close
+    writer.close()
+    assert [p.name for p in target.parent.iterdir()] == ["out.mp4"]  # the temporary file moved into place
+    decoded = _video_frames(target)
+    assert len(decoded) == 5 and all(f.shape == (64, 96, 3) for f in decoded)
+    assert [int(np.rint(f.mean())) for f in decoded] == pytest.approx([20 * i for i in range(5)], abs=3)
+
+
+def test_mp4_writer_on_exception_leaves_nothing(tmp_path):
+    target = tmp_path / "out.mp4"
+    with pytest.raises(RuntimeError, match="boom"):
+        with FrameWriter(target, fps=12) as writer:
+            for frame in _frames(2):
+                writer.write(frame)
+            raise RuntimeError("boom")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_mp4_writer_keeps_an_earlier_file_until_close(tmp_path):
+    target = tmp_path / "out.mp4"
+    target.write_bytes(b"earlier")
+    with pytest.raises(RuntimeError):
+        with FrameWriter(target, fps=12) as writer:
+            writer.write(_frames(1)[0])
+            raise RuntimeError("stop")
+    assert target.read_bytes() == b"earlier"
+
+
+@pytest.mark.parametrize("kind", ["mp4", "png"])
+def test_frames_of_varying_size_are_an_error(tmp_path, kind):
+    target = tmp_path / ("out.mp4" if kind == "mp4" else "frames")
+    with pytest.raises(ValueError) as info:
+        with FrameWriter(target, fps=12, kind=kind) as writer:
+            writer.write(_frames(1, (64, 96))[0])
+            writer.write(_frames(1, (64, 80))[0])
+    assert "\n" not in str(info.value) and "80x64" in str(info.value)
+    if kind == "mp4":
+        assert list(tmp_path.iterdir()) == []
+
+
+def test_writer_argument_errors(tmp_path):
+    with pytest.raises(ValueError, match="kind"):
+        FrameWriter(tmp_path / "x.avi", fps=10, kind="avi")
+    with pytest.raises(ValueError, match="fps"):
+        FrameWriter(tmp_path / "x.mp4", fps=0)
+    with pytest.raises(ValueError, match="no frames"):
+        FrameWriter(tmp_path / "x.mp4", fps=10).close()
+    writer = FrameWriter(tmp_path / "frames", fps=10, kind="png")
+    with pytest.raises(ValueError, match="uint8"):
+        writer.write(np.zeros((8, 8, 3), np.float32))
+    writer.close()
+    with pytest.raises(ValueError, match="closed"):
+        writer.write(np.zeros((8, 8, 3), np.uint8))
