@@ -15,7 +15,8 @@
 
 3. An accuracy table against the truth (`pipeline.evaluation.track_accuracy`: body and hand joint
    errors in mm, 2D keypoint error in px, the fit's reprojection error) and each run's frames per
-   second (the per-frame stages after the first chunk, which compiles the programs).
+   second (the per-frame stages after the first chunk, which compiles the programs), also written
+   to `OUT/accuracy.json`.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .atomic_files import atomic_write_json
 from .body_model import load_smplx
 from .pipeline.demo_clip import write_demo_clip
 from .pipeline.evaluation import track_accuracy
@@ -108,4 +110,7 @@ def run_demo(out_dir: str | Path = "demo_output", smplx_model: str | Path | None
                             accuracy["keypoints_px"], _mean_reproj(run_out / "summary.json"),
                             report.steady_frames_per_second))
     print(format_table(rows))
+    print("(frames/s: the pipeline without networks, as these modules are simulated or untrained; with both "
+          "ResNet-50s see experiments/bench_pipeline.py)")
+    atomic_write_json(out / "accuracy.json", [row._asdict() for row in rows])
     return rows

@@ -34,6 +34,18 @@ Conversion from the released PyTorch checkpoints:
   removed. The `init_pose/init_shape/init_cam` buffers come from the checkpoint when present, else
   from `smpl_mean_params.npz` (`pose` 144, `shape` 10, `cam` 3).
 
+Fresh, untrained networks (`init_hand_regressor`, `init_body_regressor`; the starting point for
+training, and what the benchmarks run: the compute is that of trained ones): the trunk from
+`resnet.init_resnet50` (torchvision's Kaiming init) with, by default, torchvision's
+`zero_init_residual` (each bottleneck's last BN scale zero, so every residual branch starts at
+zero); the hidden linear layers torch's `nn.Linear` default; the regression heads (hand
+`regressor`, body `decpose` / `decshape` / `deccam`) Xavier uniform with gain 0.01 and zero bias,
+as SPIN's. An untrained network then returns nearly its mean parameters (in inference mode, with
+the fresh BN statistics; measured on a unit-variance 224x224 crop: body rotations within 0.5 degrees
+of `init_pose`, hand and camera within 0.012). Without the zero residuals the trunk's pooled
+features average ~20 instead of ~0.05 (the residual sums grow unchecked when BN uses running
+statistics 0 / 1), and even the small heads turn some body joints by tens of degrees (77 measured).
+
 Our own format (`save_regressor`, and both loaders read it when the path ends in `.npz`): one
 `.npz` of flat float arrays named by dotted path (`resnet.layer1.0.conv1.weight` (HWIO),
 `fc1.weight` (in, out), `mean_params`, ...) plus `__metadata__`, a 0-d unicode array holding JSON
@@ -44,6 +56,7 @@ with `np.load(allow_pickle=False)`: no torch, no pickle.
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from collections.abc import Mapping
@@ -57,11 +70,12 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from .errors import CheckpointError
-from .resnet import resnet50_features, resnet50_params_from_state_dict
-from .rotation import rot6d_to_matrix
+from .resnet import init_resnet50, resnet50_features, resnet50_params_from_state_dict
+from .rotation import matrix_to_rot6d, rot6d_to_matrix
 from .torch_checkpoint import flatten_state_dict, load_torch_checkpoint, state_dict_from_checkpoint, strip_prefix
 
 __all__ = [
+    "BODY_INIT_CAM",
     "BODY_NUM_ITER",
     "HAND_NUM_ITER",
     "BodyRegressor",
@@ -70,10 +84,13 @@ __all__ = [
     "body_regressor",
     "body_regressor_from_state_dict",
     "body_regressor_single",
+    "body_init_pose",
     "hand_mean_params",
     "hand_regressor",
     "hand_regressor_from_state_dict",
     "hand_regressor_single",
+    "init_body_regressor",
+    "init_hand_regressor",
     "load_frankmocap_body",
     "load_frankmocap_hand",
     "save_regressor",
@@ -331,6 +348,122 @@ def body_regressor_from_state_dict(
     unexpected = tuple(sorted(k for k in sd if k not in consumed and not k.endswith("num_batches_tracked")))
     return BodyRegressor(resnet=resnet, fc1=fc1, fc2=fc2, decpose=decpose, decshape=decshape,
                          deccam=deccam, unexpected_keys=unexpected, **init)
+
+
+# --------------------------------------------------------------------------------------------------
+# Initialisation (untrained networks)
+# --------------------------------------------------------------------------------------------------
+
+BODY_INIT_CAM = (0.9, 0.0, 0.0)
+"""`init_body_regressor`'s default `init_cam` `[s, tx, ty]`."""
+_HALF_TURN_X = np.diag([1.0, -1.0, -1.0])  # the model's y up -> the image's y down, front to the camera
+
+
+def body_init_pose() -> np.ndarray:
+    """The default `init_pose` (144,): SPIN 6D of 24 rotations, the root a half turn about x (the
+    model upright in the camera frame, y down, facing the camera), every other joint the identity."""
+    rotmats = np.broadcast_to(np.eye(3), (BODY_NUM_JOINTS, 3, 3)).copy()
+    rotmats[0] = _HALF_TURN_X
+    return np.concatenate([matrix_to_rot6d(r) for r in rotmats]).astype(np.float32)  # numpy in, numpy out
+
+
+def _init_linear(key: jax.Array, n_in: int, n_out: int, dtype) -> Linear:
+    """torch's `nn.Linear` default: weight and bias uniform in +-1/sqrt(n_in)."""
+    kw, kb = jax.random.split(key)
+    bound = 1.0 / math.sqrt(n_in)
+    return Linear(jax.random.uniform(kw, (n_in, n_out), dtype, -bound, bound),
+                  jax.random.uniform(kb, (n_out,), dtype, -bound, bound))
+
+
+def _init_head(key: jax.Array, n_in: int, n_out: int, dtype, gain: float = 0.01) -> Linear:
+    """A regression head: Xavier (Glorot) uniform weight with `gain` (SPIN's
+    `xavier_uniform_(..., gain=0.01)`), zero bias."""
+    bound = gain * math.sqrt(6.0 / (n_in + n_out))
+    return Linear(jax.random.uniform(key, (n_in, n_out), dtype, -bound, bound), jnp.zeros((n_out,), dtype))
+
+
+def _vector(value, default, n: int, name: str, dtype) -> jax.Array:
+    arr = np.asarray(default if value is None else value, np.float64)
+    if arr.size != n:
+        raise ValueError(f"{name} must have {n} entries, got shape {arr.shape}")
+    return jnp.asarray(arr.reshape(n), dtype)
+
+
+def _init_trunk(key: jax.Array, dtype, zero_init_residual: bool) -> dict:
+    """`init_resnet50`, optionally with torchvision's `zero_init_residual` (every `bn3.weight` zero)."""
+    params = init_resnet50(key, dtype)
+    if zero_init_residual:
+        for layer, blocks in params.items():
+            if layer.startswith("layer"):
+                for block in blocks.values():
+                    block["bn3"]["weight"] = jnp.zeros_like(block["bn3"]["weight"])
+    return params
+
+
+def init_hand_regressor(
+    key: jax.Array, mean_pose=None, dtype=jnp.float32, *, zero_init_residual: bool = True
+) -> HandRegressor:
+    """A freshly initialised hand network (see the module docstring for the scheme).
+
+    The first call compiles one random-number program per parameter shape (~10-20 s on the 2-core
+    machine); later calls, and `init_body_regressor` after it (same trunk shapes), take well under a second.
+
+    Args:
+        key: a JAX PRNG key; the same key gives the same network.
+        mean_pose: (48,) MANO mean pose (`mean_mano_params.pkl['mean_pose']`, its wrist part unused)
+            for `mean_params`; None: zeros (the mean hand is then the model's own).
+        dtype: parameter dtype.
+        zero_init_residual: zero every bottleneck's last BN scale (torchvision's option).
+
+    Returns:
+        The network; `mean_params` = `hand_mean_params(mean_pose)`.
+    """
+    k_resnet, k_fc1, k_feat, k_reg = jax.random.split(key, 4)
+    mean = hand_mean_params(np.zeros(48) if mean_pose is None else mean_pose)
+    return HandRegressor(
+        resnet=_init_trunk(k_resnet, dtype, zero_init_residual),
+        fc1=_init_linear(k_fc1, FEATURE_SIZE, HIDDEN_SIZE, dtype),
+        feat_encoder=_init_linear(k_feat, HIDDEN_SIZE, HIDDEN_SIZE, dtype),
+        regressor=_init_head(k_reg, HIDDEN_SIZE + HAND_VECTOR_SIZE, HAND_VECTOR_SIZE, dtype),
+        mean_params=jnp.asarray(mean, dtype),
+    )
+
+
+def init_body_regressor(
+    key: jax.Array, init_pose=None, init_shape=None, init_cam=None, dtype=jnp.float32, *,
+    zero_init_residual: bool = True,
+) -> BodyRegressor:
+    """A freshly initialised body network (SPIN's HMR; see the module docstring for the scheme).
+
+    Args:
+        key: a JAX PRNG key; the same key gives the same network.
+        init_pose: (144,) 24 joints x SPIN 6D (any shape with 144 entries); None: `body_init_pose()`
+            (upright, facing the camera, every joint at rest).
+        init_shape: (10,) betas; None: zeros.
+        init_cam: (3,) `[s, tx, ty]`; None: `BODY_INIT_CAM` `[0.9, 0, 0]`.
+        dtype: parameter dtype (the init buffers too).
+        zero_init_residual: zero every bottleneck's last BN scale (torchvision's option).
+
+    Returns:
+        The network (no unexpected keys).
+
+    Raises:
+        ValueError: an init vector has the wrong number of entries.
+    """
+    init = {"init_pose": _vector(init_pose, body_init_pose(), BODY_POSE_SIZE, "init_pose", dtype),
+            "init_shape": _vector(init_shape, np.zeros(10), 10, "init_shape", dtype),
+            "init_cam": _vector(init_cam, BODY_INIT_CAM, 3, "init_cam", dtype)}
+    k_resnet, k_fc1, k_fc2, k_pose, k_shape, k_cam = jax.random.split(key, 6)
+    n_in = FEATURE_SIZE + BODY_POSE_SIZE + 10 + 3
+    return BodyRegressor(
+        resnet=_init_trunk(k_resnet, dtype, zero_init_residual),
+        fc1=_init_linear(k_fc1, n_in, HIDDEN_SIZE, dtype),
+        fc2=_init_linear(k_fc2, HIDDEN_SIZE, HIDDEN_SIZE, dtype),
+        decpose=_init_head(k_pose, HIDDEN_SIZE, BODY_POSE_SIZE, dtype),
+        decshape=_init_head(k_shape, HIDDEN_SIZE, 10, dtype),
+        deccam=_init_head(k_cam, HIDDEN_SIZE, 3, dtype),
+        **init,
+    )
 
 
 # --------------------------------------------------------------------------------------------------

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import pickle
 import subprocess
@@ -26,23 +27,40 @@ def test_help_lists_the_subcommands():
     entry_point = Path(sys.executable).with_name("fmocap")  # the console script pip installed
     result = subprocess.run([str(entry_point), "--help"], capture_output=True, text=True)
     assert result.returncode == 0
-    assert all(name in result.stdout for name in ("make-model", "demo", "convert-checkpoint"))
+    assert all(name in result.stdout for name in ("make-model", "demo", "run", "convert-checkpoint"))
 
 
-def test_demo_writes_meshes_and_a_picture(tmp_path, embedded_model_path):
-    assert main(["demo", "--out", str(tmp_path / "out"), "--smplx-model", str(embedded_model_path)]) == 0
-    out = tmp_path / "out"
-    objs, glbs = sorted(out.glob("*.obj")), sorted(out.glob("*.glb"))
-    assert len(objs) == len(glbs) >= 4
-    model = load_smplx(embedded_model_path)
-    mesh = trimesh.load(objs[0], process=False, maintain_order=True)
-    assert mesh.vertices.shape == (model.num_vertices, 3)
-    np.testing.assert_array_equal(mesh.faces, np.asarray(model.faces))
+def test_demo_end_to_end_accuracy_and_outputs(tmp_path, embedded_model_path):
+    """`fmocap demo` on a short clip: every run's outputs exist and the accuracy is within bounds.
+
+    Bounds (measured 16 frames: untrained body ~80 mm / 2D ~8 px; copy-paste 2D ~30 px; optimise body
+    ~50 mm, hands ~10 mm, 2D ~1.6 px) with room for noise; the optimisation must beat copy-and-paste.
+    """
+    out = tmp_path / "demo"
+    result = run_cli("demo", "--out", str(out), "--frames", "16", "--smplx-model", str(embedded_model_path))
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "body mm" in result.stdout and "optimize_untrained" in result.stdout
+    rows = {row["name"]: row for row in json.loads((out / "accuracy.json").read_text())}
+    assert set(rows) == {"optimize_untrained", "copy_paste", "optimize"}
+    fit, paste, untrained = rows["optimize"], rows["copy_paste"], rows["optimize_untrained"]
+    assert fit["body_mpjpe_mm"] < 70 and fit["hand_mpjpe_mm"] < 15 and fit["keypoints_px"] < 3
+    assert fit["keypoints_px"] < 0.3 * paste["keypoints_px"] and fit["body_mpjpe_mm"] < paste["body_mpjpe_mm"]
+    assert paste["keypoints_px"] > 10  # the simulated modules' errors are really there
+    assert untrained["body_mpjpe_mm"] < 120 and untrained["keypoints_px"] < 15
+    assert all(row["frames_per_second"] > 0 for row in rows.values())
     import cv2
 
-    picture = cv2.imread(str(out / "poses.png"))
-    assert picture is not None and picture.shape[0] > 500
-    assert (picture < 200).any(), "the picture shows the meshes, not only the background"
+    for name in rows:
+        run = out / name
+        video = cv2.VideoCapture(str(run / "render.mp4"))
+        assert int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == 16
+        assert int(video.get(cv2.CAP_PROP_FRAME_WIDTH)) == 2 * 640  # the frame and the side view
+        assert (run / "tracks" / "track_000.npz").is_file() and (run / "tracks" / "track_000.bvh").is_file()
+        assert len(list((run / "meshes").glob("*.obj"))) == len(list((run / "meshes").glob("*.glb"))) == 3
+    model = load_smplx(embedded_model_path)
+    mesh = trimesh.load(next((out / "optimize" / "meshes").glob("*.obj")), process=False, maintain_order=True)
+    assert mesh.vertices.shape == (model.num_vertices, 3)
+    np.testing.assert_array_equal(mesh.faces, np.asarray(model.faces))
 
 
 def test_make_model_writes_a_loadable_model(tmp_path, embedded_model_path):

@@ -31,10 +31,14 @@ from fmocap_jax.regressors import (
     hand_mean_params,
     hand_regressor,
     hand_regressor_from_state_dict,
+    init_body_regressor,
+    init_hand_regressor,
     load_frankmocap_body,
     load_frankmocap_hand,
     save_regressor,
 )
+from fmocap_jax.resnet import resnet50_state_dict_shapes
+from fmocap_jax.rotation import rot6d_to_matrix
 from torch_reference import HMR, HandNet, numpy_state_dict, randomise
 
 torch.set_num_threads(2)
@@ -273,3 +277,114 @@ def test_body_files(tmp_path, body_torch, body_net, body_init):
     (tmp_path / "junk.npz").write_bytes(b"not a zip")
     with pytest.raises(CheckpointError):
         load_frankmocap_body(tmp_path / "junk.npz")
+
+
+# --------------------------------------------------------------------------------------------------
+# Untrained networks (init_hand_regressor, init_body_regressor)
+# --------------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def fresh_hand():
+    return init_hand_regressor(jax.random.PRNGKey(10))
+
+
+@pytest.fixture(scope="module")
+def fresh_body():
+    return init_body_regressor(jax.random.PRNGKey(11))
+
+
+def _check_trunk(resnet, zero_residual):
+    for name, shape in resnet50_state_dict_shapes().items():
+        node = resnet
+        for part in name.split("."):
+            node = node[part]
+        assert node.dtype == np.float32, name
+        assert node.shape == (shape[2], shape[3], shape[1], shape[0]) if len(shape) == 4 else shape, name
+        if name.endswith("bn3.weight"):
+            np.testing.assert_array_equal(node, 0.0 if zero_residual else 1.0)
+
+
+def _check_uniform(layer, n_in, n_out, bound, zero_bias):
+    assert layer.weight.shape == (n_in, n_out) and layer.bias.shape == (n_out,)
+    assert layer.weight.dtype == layer.bias.dtype == np.float32
+    w = np.asarray(layer.weight)
+    assert np.abs(w).max() <= bound and np.std(w) == pytest.approx(bound / np.sqrt(3), rel=0.05)
+    if zero_bias:
+        np.testing.assert_array_equal(layer.bias, 0.0)
+    else:
+        assert np.abs(np.asarray(layer.bias)).max() <= bound
+
+
+def test_init_hand_layout(fresh_hand, mean_pose):
+    assert isinstance(fresh_hand, HandRegressor)
+    _check_trunk(fresh_hand.resnet, zero_residual=True)
+    _check_uniform(fresh_hand.fc1, 2048, 1024, 1 / np.sqrt(2048), zero_bias=False)
+    _check_uniform(fresh_hand.feat_encoder, 1024, 1024, 1 / np.sqrt(1024), zero_bias=False)
+    _check_uniform(fresh_hand.regressor, 1085, 61, 0.01 * np.sqrt(6 / (1085 + 61)), zero_bias=True)
+    assert fresh_hand.mean_params.dtype == np.float32
+    np.testing.assert_array_equal(fresh_hand.mean_params, hand_mean_params(np.zeros(48)))
+
+
+def test_init_deterministic(fresh_hand, fresh_body, mean_pose):
+    again = init_hand_regressor(jax.random.PRNGKey(10), mean_pose, zero_init_residual=False)
+    _check_trunk(again.resnet, zero_residual=False)
+    np.testing.assert_array_equal(again.mean_params, hand_mean_params(mean_pose))
+    # the same key gives the same weights: all but the bn3 scales and the mean equal fresh_hand's
+    plain = HandRegressor(resnet=jax.tree.map(lambda a: a, fresh_hand.resnet), fc1=fresh_hand.fc1,
+                          feat_encoder=fresh_hand.feat_encoder, regressor=fresh_hand.regressor,
+                          mean_params=again.mean_params)
+    for layer in ("layer1", "layer2", "layer3", "layer4"):
+        for block in plain.resnet[layer].values():
+            block["bn3"]["weight"] = np.ones_like(block["bn3"]["weight"])
+    _assert_same_net(again, plain)
+    # another key, other weights (keys 10 and 11 split the same way)
+    assert not np.array_equal(fresh_body.resnet["conv1"]["weight"], fresh_hand.resnet["conv1"]["weight"])
+
+
+def _init_rotations():
+    rot = np.broadcast_to(np.eye(3), (24, 3, 3)).copy()
+    rot[0] = np.diag([1.0, -1.0, -1.0])  # the half turn about x
+    return rot
+
+
+def test_init_body_layout(fresh_body):
+    assert isinstance(fresh_body, BodyRegressor) and fresh_body.unexpected_keys == ()
+    _check_trunk(fresh_body.resnet, zero_residual=True)
+    _check_uniform(fresh_body.fc1, 2205, 1024, 1 / np.sqrt(2205), zero_bias=False)
+    _check_uniform(fresh_body.fc2, 1024, 1024, 1 / np.sqrt(1024), zero_bias=False)
+    for name, n in (("decpose", 144), ("decshape", 10), ("deccam", 3)):
+        _check_uniform(getattr(fresh_body, name), 1024, n, 0.01 * np.sqrt(6 / (1024 + n)), zero_bias=True)
+    rot = np.asarray(jax.vmap(rot6d_to_matrix)(fresh_body.init_pose.reshape(24, 6)))
+    np.testing.assert_array_equal(rot, _init_rotations())
+    np.testing.assert_array_equal(fresh_body.init_shape, 0.0)
+    np.testing.assert_allclose(fresh_body.init_cam, [0.9, 0.0, 0.0], rtol=1e-7)
+    assert all(v.dtype == np.float32 for v in (fresh_body.init_pose, fresh_body.init_shape, fresh_body.init_cam))
+    with pytest.raises(ValueError, match="init_cam must have 3 entries"):
+        init_body_regressor(jax.random.PRNGKey(11), init_cam=[0.9, 0.0])
+    with pytest.raises(ValueError, match="init_pose must have 144 entries"):
+        init_body_regressor(jax.random.PRNGKey(11), init_pose=np.zeros(72))
+
+
+def test_init_body_custom_means_and_files(tmp_path, fresh_body):
+    pose, shape, cam = np.linspace(0, 1, 144), np.ones((1, 10)), [1.0, 0.1, -0.2]
+    custom = init_body_regressor(jax.random.PRNGKey(11), pose, shape, cam)
+    np.testing.assert_allclose(custom.init_pose, pose, rtol=1e-6)
+    np.testing.assert_array_equal(custom.init_shape, 1.0)
+    np.testing.assert_allclose(custom.init_cam, cam, rtol=1e-6)
+    _assert_same_net(custom.decpose, fresh_body.decpose)
+    save_regressor(tmp_path / "body.npz", custom)
+    _assert_same_net(load_frankmocap_body(tmp_path / "body.npz"), custom)
+
+
+def test_init_outputs_near_the_mean(fresh_hand, fresh_body, images):
+    """The small heads (and the zero residual branches) leave an untrained network at its mean."""
+    hand = np.asarray(hand_regressor(fresh_hand, images[:1]))
+    assert hand.shape == (1, 61) and np.all(np.isfinite(hand))
+    assert 0 < np.abs(hand[0] - np.asarray(fresh_hand.mean_params)).max() < 0.05
+    rot, betas, cam = (np.asarray(a) for a in body_regressor(fresh_body, images[:1]))
+    assert rot.shape == (1, 24, 3, 3) and betas.shape == (1, 10) and cam.shape == (1, 3)
+    assert all(np.all(np.isfinite(a)) for a in (rot, betas, cam))
+    assert 0 < np.abs(rot[0] - _init_rotations()).max() < 0.05
+    assert np.abs(betas).max() < 0.05
+    np.testing.assert_allclose(cam[0], [0.9, 0.0, 0.0], atol=0.05)

@@ -45,7 +45,7 @@ from ..render import render_mesh
 from .openpose import write_openpose_frame
 from .overlay import FrameWriter
 
-__all__ = ["DEMO_FPS", "DETECTION_CONFIDENCE", "PERSON_HEIGHT_FRACTION", "VIDEO_NAME", "DemoClip", "DemoTruth",
+__all__ = ["DEMO_FPS", "DETECTION_CONFIDENCE", "PERSON_COLOR", "PERSON_HEIGHT_FRACTION", "VIDEO_NAME", "DemoClip", "DemoTruth",
            "demo_background", "keypoint_file_name", "keypoint_file_name_pattern", "read_demo_truth",
            "waving_motion", "write_demo_clip"]
 
@@ -58,6 +58,10 @@ standing (head to soles) is about 0.73 of the image."""
 
 DETECTION_CONFIDENCE = 0.9
 """Confidence the simulated detector gives every keypoint."""
+
+PERSON_COLOR = (0.55, 0.65, 0.85)
+"""(B, G, R) in 0..1 of the rendered person: a skin tone (MediaPipe's hand model finds hands of this
+colour on our renders, not of the renderer's default blue, which the overlays use)."""
 
 VIDEO_NAME = "clip.mp4"
 KEYPOINTS_DIR = "keypoints"
@@ -298,7 +302,8 @@ def write_demo_clip(
     video = out / VIDEO_NAME
     with FrameWriter(video, fps, kind="mp4") as writer:
         for i in range(num_frames):
-            frame, silhouettes[i] = render_mesh(vertices_image[i], faces, image=background, return_mask=True)
+            frame, silhouettes[i] = render_mesh(vertices_image[i], faces, image=background, color=PERSON_COLOR,
+                                                return_mask=True)
             writer.write(frame)
 
     rng = np.random.default_rng(seed)

@@ -6,6 +6,10 @@ People are batched over a chunk of frames and padded to a multiple of `FIT_BATCH
 program serves every chunk (compiling the fit takes ~30 s on 2 cores; a new batch size would
 compile again).
 
+Runs in 32-bit JAX (`jax.enable_x64(False)`) whatever the process's setting: the pipeline's arrays
+are float32, and optimistix keeps its trust-region step in the default float dtype, which under
+x64 would mix float64 into a float32 solve.
+
 The fit's weights follow what ran: an untrained module's prediction (the mean pose or mean hand,
 `modules.py`) is a poor prior, so its prior weights are lowered (`fit_weights`).
 """
@@ -118,6 +122,11 @@ def integrate_people(
     """
     if not predictions:
         return []
+    with jax.enable_x64(False):
+        return _integrate(model, mode, predictions, observations, config)
+
+
+def _integrate(model, mode, predictions, observations, config) -> list[IntegrationResult]:
     n = len(predictions)
     size = -(-n // FIT_BATCH) * FIT_BATCH
     batch = _stack([(p.body, p.left_hand, p.right_hand, p.hands_present) for p in predictions], size)

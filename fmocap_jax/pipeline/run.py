@@ -333,7 +333,10 @@ def _process_chunk(chunk, out, model, mode, config, regressors, detect, options,
     for frame in chunk:
         problem, dets = frame.problem, []
         if frame.image is not None:
-            found = detect(frame)
+            try:
+                found = detect(frame)
+            except FmocapError as err:  # e.g. a corrupt keypoint file: this frame is skipped, the run goes on
+                found, problem = [], f"skipped: {err}"
             if found is None:
                 problem = "no keypoint file matches this frame"
             else:

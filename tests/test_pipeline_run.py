@@ -1,0 +1,322 @@
+"""`fmocap run` / `run_pipeline`: resume, folders, several people, exports, rendering, bad input.
+
+One small synthetic clip (8 frames, 240 x 320) is shared; every fitting run uses the same fit
+configuration, so the Levenberg-Marquardt program compiles once for the module (~30 s).
+The end-to-end accuracy of the whole demo is in `test_cli.py::test_demo_end_to_end_accuracy_and_outputs`.
+"""
+
+from __future__ import annotations
+
+import json
+import pickle
+import shutil
+
+import cv2
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fmocap_jax import load_smplx, smplx_joints
+from fmocap_jax.body_model import SmplxParams
+from fmocap_jax.bvh import bvh_joint_positions, read_bvh
+from fmocap_jax.camera import CropInfo, body_camera_for_crop, body_camera_to_image
+from fmocap_jax.cli import main
+from fmocap_jax.integration.keypoints import OPENPOSE_BODY25_HANDS
+from fmocap_jax.pipeline.demo_clip import write_demo_clip
+from fmocap_jax.pipeline.exports import read_track
+from fmocap_jax.pipeline.modules import NetworkRegressors, _rest_keypoints, mean_body_prediction
+from fmocap_jax.pipeline.openpose import write_openpose_frame
+from fmocap_jax.pipeline.records import PARAM_FIELDS
+from fmocap_jax.pipeline.run import RunOptions, run_pipeline
+from fmocap_jax.pipeline.sources import open_source
+
+NUM_FRAMES = 8
+
+
+@pytest.fixture(scope="module")
+def model(embedded_model_path):
+    return load_smplx(embedded_model_path)
+
+
+@pytest.fixture(scope="module")
+def clip(model, tmp_path_factory):
+    return write_demo_clip(tmp_path_factory.mktemp("clip"), model, num_frames=NUM_FRAMES, size=(240, 320))
+
+
+def _options(clip, **kw) -> RunOptions:
+    return RunOptions(**{"mode": "optimize", "keypoints": clip.keypoints_dir, "chunk": 2, "progress": False, **kw})
+
+
+def _run(model, clip, out, **kw):
+    return run_pipeline(clip.video, out, _options(clip, **kw), regressors=NetworkRegressors(model), model=model)
+
+
+def _without_timings(summary: dict) -> dict:
+    for frame in summary["frames"]:
+        frame.pop("timings_s")
+    return summary
+
+
+@pytest.fixture(scope="module")
+def full_run(model, clip, tmp_path_factory):
+    out = tmp_path_factory.mktemp("full") / "out"
+    report = _run(model, clip, out, exports=("bvh", "pkl", "obj"), render="png")
+    return out, report
+
+
+class _Interrupt:
+    """Untrained modules that stop the run (as Ctrl-C would) when asked for frame `stop_at`."""
+
+    def __init__(self, model, stop_at: int):
+        self.inner, self.stop_at = NetworkRegressors(model), stop_at
+        self.body_trained = self.hand_trained = False
+
+    def predict(self, frames):
+        if any(frame.index >= self.stop_at for frame, _ in frames):
+            raise KeyboardInterrupt
+        return self.inner.predict(frames)
+
+
+def test_resume_after_an_interruption_gives_the_uninterrupted_outputs(model, clip, full_run, tmp_path):
+    reference, _ = full_run
+    out = tmp_path / "out"
+    options = _options(clip, exports=("bvh", "pkl", "obj"), render="png")
+    with pytest.raises(KeyboardInterrupt):
+        run_pipeline(clip.video, out, options, regressors=_Interrupt(model, stop_at=5), model=model)
+    done = sorted(p.name for p in (out / "frames").glob("*.npz"))
+    assert done == [f"{i:06d}.npz" for i in range(4)], "the finished chunks are kept, the stopped one is not"
+    assert not (out / "summary.json").exists()
+
+    with pytest.raises(Exception, match="--resume"):  # a second run without --resume refuses the folder
+        run_pipeline(clip.video, out, options, regressors=NetworkRegressors(model), model=model)
+    report = run_pipeline(clip.video, out, _options(clip, exports=("bvh", "pkl", "obj"), render="png", resume=True),
+                          regressors=NetworkRegressors(model), model=model)
+    assert report.frames_resumed == 4 and report.num_frames == NUM_FRAMES
+
+    a, b = read_track(reference / "tracks" / "track_000.npz"), read_track(out / "tracks" / "track_000.npz")
+    assert a.keys() == b.keys()
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    assert (_without_timings(json.loads((reference / "summary.json").read_text()))
+            == _without_timings(json.loads((out / "summary.json").read_text())))
+    assert (reference / "tracks" / "track_000.bvh").read_text() == (out / "tracks" / "track_000.bvh").read_text()
+    for name in ("pkl/clip_000000000006_prediction_result.pkl", "render/000006.png"):
+        assert (reference / name).read_bytes() == (out / name).read_bytes(), name
+
+
+def test_resume_with_other_options_is_refused(model, clip, full_run, tmp_path):
+    out = tmp_path / "out"
+    shutil.copytree(full_run[0], out)
+    with pytest.raises(Exception, match="other options"):
+        run_pipeline(clip.video, out, _options(clip, resume=True, hand_pose_dims=3),
+                     regressors=NetworkRegressors(model), model=model)
+
+
+def test_summary_records_every_frame_and_the_fit(full_run, clip):
+    out, report = full_run
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["num_frames"] == NUM_FRAMES == len(summary["frames"]) == report.num_frames
+    assert summary["mode"] == "optimize" and any("untrained" in note for note in summary["notes"])
+    for frame in summary["frames"]:
+        (person,) = frame["people"]
+        x, y, w, h = person["bbox"]
+        assert w > 0 and h > 0 and person["track_id"] == 0
+        assert "body_mean_pose" in person["modules"] and "optimization" in person["modules"]
+        assert person["reproj_px"] < person["reproj_px_init"]
+        assert set(frame["timings_s"]) == {"decode", "detect", "regress", "integrate"}
+    track = read_track(out / "tracks" / "track_000.npz")
+    np.testing.assert_array_equal(track["frame_index"], np.arange(NUM_FRAMES))
+    assert track["joints_image"].shape == (NUM_FRAMES, 127, 2)
+    assert np.isfinite(track["reproj_px"]).all()
+    # The recorded error is the fitted track's: recompute it from the track's joints and the detections.
+    detected = clip.detections[:, :, :2]
+    ids = OPENPOSE_BODY25_HANDS.model_joint_ids
+    used = OPENPOSE_BODY25_HANDS.weight_array > 0
+    errors = np.linalg.norm(track["joints_image"][:, ids] - detected, axis=-1)[:, used].mean(axis=1)
+    np.testing.assert_allclose(errors, track["reproj_px"], rtol=1e-3, atol=1e-3)
+
+
+def test_bvh_holds_the_tracks_skeleton_motion(model, full_run):
+    out, _ = full_run
+    track = read_track(out / "tracks" / "track_000.npz")
+    motion = read_bvh(out / "tracks" / "track_000.bvh")
+    assert motion.motion.shape[0] == NUM_FRAMES
+    positions = bvh_joint_positions(motion) / 100.0  # centimetres -> metres
+    order = [motion.joint_names.index(name) for name in __import__("fmocap_jax").skeleton.JOINT_NAMES]
+    # The BVH stands upright (y up): its joints are the model's joints turned a half turn about x
+    # from the image frame, with the root moving as the pelvis moves in the image. Its one skeleton
+    # has the track's mean shape (each frame's fit has its own betas).
+    shape = {f: np.broadcast_to(track[f].mean(0), track[f].shape) for f in ("betas", "expression")}
+    params = SmplxParams(*(jnp.asarray(shape.get(f, track[f])) for f in PARAM_FIELDS))
+    joints = np.asarray(jax.vmap(smplx_joints, in_axes=(None, 0))(model, params))[:, :55]
+    relative = (joints - joints[:, :1]) * np.array([1.0, -1.0, -1.0])
+    bvh = positions[:, order]
+    np.testing.assert_allclose(bvh - bvh[:, :1], relative, atol=2e-5)
+    pelvis_px = track["joints_image"][:, 0]
+    ppm = 0.5 * (224.0 / track["crop_scale"][0]) * track["camera"][0, 0]
+    np.testing.assert_allclose(bvh[:, 0, 0] - bvh[0, 0, 0], (pelvis_px[:, 0] - pelvis_px[0, 0]) / ppm, atol=1e-4)
+    np.testing.assert_allclose(bvh[:, 0, 1] - bvh[0, 0, 1], -(pelvis_px[:, 1] - pelvis_px[0, 1]) / ppm, atol=1e-4)
+
+
+def test_frankmocap_pickles_have_the_released_keys(full_run):
+    out, _ = full_run
+    with open(out / "pkl" / "clip_000000000003_prediction_result.pkl", "rb") as f:
+        data = pickle.load(f)
+    assert data["smpl_type"] == "smplx" and data["demo_type"] == "frank"
+    assert len(data["body_bbox_list"]) == len(data["hand_bbox_list"]) == len(data["pred_output_list"]) == 1
+    person = data["pred_output_list"][0]
+    assert person["pred_body_pose"].shape == (1, 72) and person["pred_betas"].shape == (1, 10)
+    assert person["pred_left_hand_pose"].shape == person["pred_right_hand_pose"].shape == (1, 45)
+    assert person["pred_lhand_joints_img"].shape == person["pred_rhand_joints_img"].shape == (21, 3)
+    for side in ("left", "right"):
+        assert person[f"{side}_hand_local_orient_body"].shape == (1, 3)
+    assert set(data["hand_bbox_list"][0]) == {"left_hand", "right_hand"}
+
+
+def test_render_draws_the_mesh_where_it_projects(model, full_run, clip):
+    out, _ = full_run
+    frames = list(open_source(clip.video).frames())
+    pictures = sorted((out / "render").glob("*.png"))
+    assert len(pictures) == NUM_FRAMES
+    track = read_track(out / "tracks" / "track_000.npz")
+    i = 5
+    picture = cv2.imread(str(pictures[i]))
+    assert picture.shape == (240, 640, 3)  # the frame and the side view
+    params = SmplxParams(*(jnp.asarray(track[f][i]) for f in PARAM_FIELDS))
+    from fmocap_jax import smplx_forward
+    from fmocap_jax.render import render_mesh
+
+    crop = CropInfo(jnp.asarray(track["crop_scale"][i]), jnp.asarray(track["crop_top_left"][i]))
+    vertices = np.asarray(body_camera_to_image(smplx_forward(model, params).vertices, jnp.asarray(track["camera"][i]), crop))
+    _, mask = render_mesh(vertices, np.asarray(model.faces), size=(240, 320), return_mask=True)
+    changed = (picture[:, :320].astype(int) - frames[i].image.astype(int)).any(axis=2)
+    assert mask.sum() > 1000
+    assert changed[mask].mean() > 0.95 and not changed[~mask].any()
+    assert (picture[:, 320:] != picture[0, 320]).any(axis=2).sum() > 500  # the side view shows the person
+
+
+def test_folder_input_skips_non_images_and_links_several_people(model, clip, tmp_path):
+    images, keypoints = tmp_path / "images", tmp_path / "keypoints"
+    images.mkdir()
+    keypoints.mkdir()
+    frames = list(open_source(clip.video).frames())[:4]
+    for frame in frames:
+        cv2.imwrite(str(images / f"img{frame.index}.png"), frame.image)
+    (images / "img1_notes.txt").write_text("not an image")
+    people = clip.detections[:4].copy()
+    write_openpose_frame(keypoints / "img0_keypoints.json", [people[0]])
+    write_openpose_frame(keypoints / "img1_keypoints.json", [])  # nobody in this frame
+    small = people[2].copy()
+    small[:, :2] = (small[:, :2] - small[:, :2].mean(0)) * 0.5 + np.array([60.0, 120.0])
+    write_openpose_frame(keypoints / "img2_keypoints.json", [small, people[2]])
+    write_openpose_frame(keypoints / "img3_keypoints.json", [people[3], small + np.array([1.0, 0.0, 0.0])])
+    out = tmp_path / "out"
+    with pytest.warns(UserWarning) as caught:
+        run_pipeline(images, out, RunOptions(mode="optimize", keypoints=keypoints, chunk=2, progress=False),
+                     regressors=NetworkRegressors(model), model=model)
+    assert any("img1_notes" in str(w.message) for w in caught)
+    summary = json.loads((out / "summary.json").read_text())
+    by_name = {f["name"]: f for f in summary["frames"]}
+    assert set(by_name) == {"img0", "img1", "img1_notes", "img2", "img3"}
+    assert by_name["img1"]["people"] == [] and by_name["img1"]["problem"] is None
+    assert by_name["img1_notes"]["problem"].startswith("skipped") and by_name["img1_notes"]["people"] == []
+    # Largest first in each frame; the big person keeps track 0 across the empty frame, the small one is track 1.
+    assert [p["track_id"] for p in by_name["img2"]["people"]] == [0, 1]
+    assert [p["track_id"] for p in by_name["img3"]["people"]] == [0, 1]
+    assert [t["num_frames"] for t in summary["tracks"]] == [3, 2]
+    assert read_track(out / "tracks" / "track_001.npz")["frame_name"].tolist() == ["img2", "img3"]
+
+
+# --------------------------------------------------------------------------------------------------
+# Pieces
+# --------------------------------------------------------------------------------------------------
+
+
+def test_mean_body_camera_recovers_a_known_scale_and_translation(model):
+    """Keypoints imaged from the upright rest pose with a known camera give that camera back."""
+    crop = CropInfo(np.asarray(224.0 / 400.0), np.asarray([100.0, 50.0]))
+    camera = np.array([0.8, 0.05, -0.1])
+    ids = tuple(OPENPOSE_BODY25_HANDS.model_joint_ids.tolist())
+    points = np.asarray(_rest_keypoints(model, ids), np.float64) * np.array([1.0, -1.0, -1.0])
+    image = np.asarray(body_camera_to_image(jnp.asarray(points), jnp.asarray(camera), crop))[:, :2]
+    keypoints = np.concatenate([image, np.ones((len(ids), 1))], axis=1)
+    keypoints[OPENPOSE_BODY25_HANDS.part_mask("left_hand"), :2] += 80.0  # arms and hands are ignored
+    prediction = mean_body_prediction(model, keypoints, OPENPOSE_BODY25_HANDS, crop)
+    np.testing.assert_allclose(prediction.camera, camera, atol=1e-4)
+    np.testing.assert_allclose(prediction.rotmats[0], np.diag([1.0, -1.0, -1.0]))
+
+
+def test_body_camera_for_crop_images_points_identically():
+    rng = np.random.default_rng(0)
+    points = jnp.asarray(rng.normal(size=(20, 3)))
+    camera = jnp.asarray([0.9, 0.1, -0.2])
+    a = CropInfo(jnp.asarray(224.0 / 300.0), jnp.asarray([40.0, 10.0]))
+    b = CropInfo(jnp.asarray(224.0 / 420.0), jnp.asarray([-20.0, 75.0]))
+    moved = body_camera_for_crop(camera, a, b)
+    np.testing.assert_allclose(body_camera_to_image(points, moved, b)[:, :2], body_camera_to_image(points, camera, a)[:, :2],
+                               atol=1e-9)
+
+
+def test_video_source_streams_frames_with_openpose_names(clip):
+    source = open_source(clip.video)
+    assert source.kind == "video" and source.num_frames == NUM_FRAMES and source.fps == pytest.approx(24.0)
+    frames = list(source.frames(start=5))
+    assert [f.index for f in frames] == [5, 6, 7] and frames[0].name == "clip_000000000005"
+    assert frames[0].image.shape == (240, 320, 3)
+
+
+# --------------------------------------------------------------------------------------------------
+# The command line on bad input: exit code 2 and one line naming the file
+# --------------------------------------------------------------------------------------------------
+
+
+def _one_line_error(capsys, argv, *needles):
+    code = main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    errors = [line for line in err if line.startswith("fmocap: error:")]
+    assert code == 2 and len(errors) == 1, err
+    assert "Traceback" not in "\n".join(err)
+    for needle in needles:
+        assert needle in errors[0], errors[0]
+
+
+def test_bad_inputs_exit_2_with_one_line(tmp_path, capsys, clip, embedded_model_path):
+    out = str(tmp_path / "out")
+    kp = str(clip.keypoints_dir)
+    video = str(clip.video)
+    _one_line_error(capsys, ["run", str(tmp_path / "missing.mp4"), "--keypoints", kp, "--out", out], "missing.mp4")
+    broken = tmp_path / "broken.mp4"
+    broken.write_bytes(b"\x00\x01 not a video" * 100)
+    _one_line_error(capsys, ["run", str(broken), "--keypoints", kp, "--out", out], "broken.mp4")
+    bad_image = tmp_path / "bad.png"
+    bad_image.write_bytes(b"\x89PNG truncated")
+    _one_line_error(capsys, ["run", str(bad_image), "--keypoints", kp, "--out", out], "bad.png")
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    _one_line_error(capsys, ["run", str(empty), "--keypoints", kp, "--out", out], "empty")
+    _one_line_error(capsys, ["run", video, "--keypoints", str(tmp_path / "nokp"), "--out", out], "nokp")
+    _one_line_error(capsys, ["run", video, "--out", out], "--keypoints")
+    _one_line_error(capsys, ["run", video, "--detector", "none", "--out", out], "--body-checkpoint")
+    garbage = tmp_path / "body.pt"
+    garbage.write_bytes(b"garbage")
+    _one_line_error(capsys, ["run", video, "--keypoints", kp, "--body-checkpoint", str(garbage), "--out", out,
+                             "--smplx-model", str(embedded_model_path)], "body.pt")
+    bad_model = tmp_path / "model.npz"
+    bad_model.write_bytes(b"PK\x03\x04 not a zip")
+    _one_line_error(capsys, ["run", video, "--keypoints", kp, "--smplx-model", str(bad_model), "--out", out], "model.npz")
+    _one_line_error(capsys, ["run", video, "--keypoints", kp, "--export", "fbx", "--out", out], "fbx")
+
+
+def test_a_corrupt_keypoint_file_skips_its_frame_only(model, clip, tmp_path):
+    kp = tmp_path / "kp"
+    shutil.copytree(clip.keypoints_dir, kp)
+    victim = sorted(kp.iterdir())[3]
+    victim.write_text("{ not json")
+    out = tmp_path / "out"
+    with pytest.warns(UserWarning, match=victim.name):
+        run_pipeline(clip.video, out, _options(clip, keypoints=kp), regressors=NetworkRegressors(model), model=model)
+    frames = json.loads((out / "summary.json").read_text())["frames"]
+    assert victim.name in frames[3]["problem"] and frames[3]["people"] == []
+    assert all(len(f["people"]) == 1 for i, f in enumerate(frames) if i != 3)
+    assert read_track(out / "tracks" / "track_000.npz")["frame_index"].tolist() == [0, 1, 2, 4, 5, 6, 7]
