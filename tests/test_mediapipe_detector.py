@@ -237,3 +237,33 @@ def test_rendered_synthetic_body_is_found(detector, embedded_model_path):
             wrist = person.keypoints[mpd.POSE_WRISTS[side], :2]
             hand_wrist = person.keypoints[33 + 21 * side, :2]
             assert np.linalg.norm(wrist - hand_wrist) < 0.05 * size[0]
+
+
+def test_pipeline_runs_with_the_mediapipe_detector(tmp_path, embedded_model_path):
+    """`run_pipeline(..., detector="mediapipe")` on the demo clip (copy-and-paste of simulated modules,
+    so nothing compiles the fit): the person is found in most frames, its box covers the rendered
+    silhouette, and the keypoints recorded are MediaPipe's."""
+    pytest.importorskip("mediapipe")
+    from fmocap_jax.body_model import load_smplx
+    from fmocap_jax.pipeline.demo_clip import write_demo_clip
+    from fmocap_jax.pipeline.run import RunOptions, run_pipeline
+    from fmocap_jax.pipeline.simulated import SimulatedRegressors
+
+    model = load_smplx(embedded_model_path)
+    clip = write_demo_clip(tmp_path / "clip", model, num_frames=6, size=(240, 320))
+    truth = clip.truth
+    out = tmp_path / "out"
+    run_pipeline(clip.video, out, RunOptions(mode="copy-paste", detector="mediapipe", progress=False),
+                 regressors=SimulatedRegressors(truth.params, truth.camera, truth.crop), model=model)
+    import json
+
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["keypoint_set"] == "mediapipe_holistic"
+    found = [(i, f["people"][0]) for i, f in enumerate(summary["frames"]) if f["people"]]
+    assert len(found) >= 5
+    for i, person in found:
+        rows, cols = np.nonzero(truth.silhouettes[i])
+        x0, y0, w, h = person["bbox"]
+        centre = np.array([x0 + w / 2, y0 + h / 2])
+        assert abs(centre[0] - cols.mean()) < 0.15 * 320 and abs(centre[1] - rows.mean()) < 0.2 * 240
+        assert person["reproj_px"] is not None and np.isfinite(person["reproj_px"])

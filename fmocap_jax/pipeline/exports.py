@@ -63,37 +63,37 @@ def _detections(record: FrameRecord, keypoint_set: KeypointSet) -> list[Detectio
             for p in range(record.num_people)]
 
 
-@jax.jit
-def _posed_image(model: SmplxModel, params: SmplxParams, camera, scale, top_left):
-    """Vertices (V, 3) and the 127 joints (127, 3) of one person in image pixels (+ depth)."""
-    crop = CropInfo(scale, top_left)
-    out = smplx_forward(model, params)
-    return body_camera_to_image(out.vertices, camera, crop), body_camera_to_image(out.joints, camera, crop)
+def _image_vertices(model: SmplxModel, params: SmplxParams, camera, scale, top_left):
+    """Vertices (V, 3) of one person in image pixels (+ depth)."""
+    return body_camera_to_image(smplx_forward(model, params).vertices, camera, CropInfo(scale, top_left))
 
 
-@jax.jit
-def _vertices(model: SmplxModel, params: SmplxParams, camera, scale, top_left):
+def _model_vertices(model: SmplxModel, params: SmplxParams, camera, scale, top_left):
     """Vertices (V, 3) of one person in the model frame, metres (camera and crop unused)."""
     return smplx_forward(model, params).vertices
 
 
-@jax.jit
-def _joints_image(model: SmplxModel, params: SmplxParams, camera, scale, top_left):
+def _image_joints(model: SmplxModel, params: SmplxParams, camera, scale, top_left):
+    """The 127 joints (127, 3) of one person in image pixels (+ depth)."""
     return body_camera_to_image(smplx_joints(model, params), camera, CropInfo(scale, top_left))
 
 
-def _batched(fn, model, arrays: dict[str, np.ndarray]):
-    """`fn(model, params, camera, scale, top_left)` vmapped over frames in fixed batches of `_BATCH`."""
-    n = len(arrays["camera"])
-    vfn = jax.vmap(fn, in_axes=(None, 0, 0, 0, 0))
-    outs = []
-    for s in range(0, n, _BATCH):
-        idx = np.minimum(np.arange(s, s + _BATCH), n - 1)
+_PER_FRAME = {fn: jax.jit(jax.vmap(fn, in_axes=(None, 0, 0, 0, 0)))
+              for fn in (_image_vertices, _model_vertices, _image_joints)}
+
+
+def _in_batches(fn, model, arrays: dict[str, np.ndarray], rows: np.ndarray | None = None, batch: int = _BATCH):
+    """`fn` (one of `_PER_FRAME`'s) over the frames `rows` of a track (default: all), in fixed
+    batches of `batch` (so one program serves every track); yields `(rows of the batch, output)`."""
+    rows = np.arange(len(arrays["camera"])) if rows is None else np.asarray(rows)
+    for s in range(0, len(rows), batch):
+        chunk = rows[s:s + batch]
+        idx = np.concatenate([chunk, np.full(batch - len(chunk), chunk[-1])])
         params = SmplxParams(*(jnp.asarray(arrays[f][idx]) for f in PARAM_FIELDS))
-        out = vfn(model, params, jnp.asarray(arrays["camera"][idx]), jnp.asarray(arrays["crop_scale"][idx], jnp.float32),
-                  jnp.asarray(arrays["crop_top_left"][idx], jnp.float32))
-        outs.append(jax.tree.map(lambda x: np.asarray(x)[: min(_BATCH, n - s)], out))
-    return jax.tree.map(lambda *xs: np.concatenate(xs), *outs)
+        out = _PER_FRAME[fn](model, params, jnp.asarray(arrays["camera"][idx]),
+                             jnp.asarray(arrays["crop_scale"][idx], jnp.float32),
+                             jnp.asarray(arrays["crop_top_left"][idx], jnp.float32))
+        yield chunk, np.asarray(out)[: len(chunk)]
 
 
 def _smoothed(track: dict[str, np.ndarray], frames: np.ndarray) -> dict[str, np.ndarray]:
@@ -187,7 +187,7 @@ def finalize_run(out: Path, model: SmplxModel, input_path: Path, options, mode: 
         track = {k: np.stack([records[f].arrays[k][p] for f, p in rows]) for k in records[0].arrays}
         if options.smooth and len(rows) > 1:
             track = _smoothed(track, frames)
-        joints = _batched(_joints_image, model, track)
+        joints = np.concatenate([out for _, out in _in_batches(_image_joints, model, track)])
         track_data[t] = (track, joints)
         for i, (f, p) in enumerate(rows):
             track_of_person[(f, p)] = (t, i)
@@ -244,29 +244,27 @@ def _person_fields(track: dict[str, np.ndarray], i: int) -> dict[str, np.ndarray
 
 
 def _meshes_and_render(out, model, input_path, options, records, track_of_person, track_data, mesh_kinds, fps):
+    """Meshes and the rendered overlay, computed a batch of frames at a time (memory stays bounded)."""
     from .overlay import FrameWriter, overlay_frame
     from .sources import open_source
 
     faces = np.asarray(model.faces)
     written = []
-    by_track = defaultdict(list)
-    for (f, p), (t, i) in sorted(track_of_person.items()):
-        by_track[t].append((f, p, i))
     if mesh_kinds:
         (out / "meshes").mkdir(exist_ok=True)
+        frame_of = defaultdict(dict)  # track -> row -> frame
+        for (f, _), (t, i) in track_of_person.items():
+            frame_of[t][i] = f
         for t, (track, joints) in track_data.items():
             upright = {**track, **_upright_params(track)._asdict()}
-            verts = _batched(_vertices, model, upright) + _root_translation(track, joints)[:, None]
-            for f, _, i in by_track[t]:
-                for kind in mesh_kinds:
-                    path = out / "meshes" / f"{records[f].meta['name']}_track{t:03d}.{kind}"
-                    (write_obj if kind == "obj" else write_glb)(path, verts[i], faces)
-                    written.append(path)
+            translation = _root_translation(track, joints)
+            for rows, verts in _in_batches(_model_vertices, model, upright):
+                for i, v in zip(rows, verts):
+                    for kind in mesh_kinds:
+                        path = out / "meshes" / f"{records[frame_of[t][i]].meta['name']}_track{t:03d}.{kind}"
+                        (write_obj if kind == "obj" else write_glb)(path, v + translation[i], faces)
+                        written.append(path)
     if options.render:
-        image_vertices = {}  # (frame, person) -> (V, 3) image pixels + depth
-        for t, (track, _) in track_data.items():
-            verts, _ = _batched(_posed_image, model, track)
-            image_vertices.update({(f, p): verts[i] for f, p, i in by_track[t]})
         target = out / ("render.mp4" if options.render == "mp4" else "render")
         with FrameWriter(target, fps, options.render) as writer:
             for frame in open_source(input_path).frames():
@@ -274,7 +272,11 @@ def _meshes_and_render(out, model, input_path, options, records, track_of_person
                     break
                 if frame.image is None:
                     continue
-                meshes = [(image_vertices[(frame.index, p)], faces) for p in range(records[frame.index].num_people)]
+                meshes = []
+                for p in range(records[frame.index].num_people):
+                    t, i = track_of_person[(frame.index, p)]
+                    (_, verts), = _in_batches(_image_vertices, model, track_data[t][0], [i], batch=1)
+                    meshes.append((verts[0], faces))
                 writer.write(overlay_frame(frame.image, meshes, side_view=options.side_view))
         written.append(target)
     return written

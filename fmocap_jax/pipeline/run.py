@@ -18,6 +18,7 @@ stopped in with the same batches as an uninterrupted run and produces the same o
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import sys
 import time
@@ -28,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic_files import atomic_write_json
-from ..body_model import SmplxModel, load_smplx
+from ..body_model import SmplxModel, SmplxParams, load_smplx
 from ..errors import FmocapError
 from ..integration.keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
 from ..integration.optimize import FitConfig
@@ -200,8 +201,6 @@ def _check_out_dir(out: Path, fingerprint: dict, resume: bool) -> None:
     if has_records and not resume:
         raise FmocapError(f"{out} holds a previous run: pass --resume to continue it, or choose another --out")
     if resume and run_file.is_file():
-        import json
-
         try:
             previous = json.loads(run_file.read_text())
         except (OSError, ValueError):
@@ -225,8 +224,6 @@ def _person_arrays(people: Sequence[dict], k: int, model: SmplxModel) -> dict[st
         "camera": np.zeros(3, np.float32), "crop_scale": np.zeros((), np.float64), "crop_top_left": np.zeros(2),
         "hands_used": np.zeros(2, bool), "reproj_px": np.zeros(()),
     }
-    from ..body_model import SmplxParams
-
     for name, value in SmplxParams.zeros(model)._asdict().items():
         template[name] = np.zeros(value.shape, np.float32)
     return {key: np.stack([np.asarray(p[key], value.dtype) for p in people]) if people
