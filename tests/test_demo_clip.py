@@ -5,7 +5,6 @@ One short clip (24 frames, 1 s at 24 fps: a little over one wave) is written onc
 
 import json
 
-import cv2
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -20,6 +19,7 @@ from fmocap_jax.integration.objective import JOINT_LIMITS
 from fmocap_jax.pipeline.demo_clip import (DETECTION_CONFIDENCE, PERSON_HEIGHT_FRACTION, read_demo_truth,
                                            waving_motion, write_demo_clip)
 from fmocap_jax.pipeline.openpose import OpenPoseFolder
+from fmocap_jax.pipeline.sources import open_source
 
 NUM_FRAMES = 24
 SIZE = (480, 640)
@@ -41,15 +41,7 @@ def clip(model, tmp_path_factory):
 
 
 def _read_video(path):
-    capture = cv2.VideoCapture(str(path))
-    frames = []
-    while True:
-        ok, frame = capture.read()
-        if not ok:
-            break
-        frames.append(frame)
-    capture.release()
-    return frames
+    return [frame.image for frame in open_source(path).frames()]
 
 
 def _read_json_keypoints(path) -> np.ndarray:

@@ -6,6 +6,7 @@ import pytest
 import trimesh
 
 from fmocap_jax.pipeline.overlay import FrameWriter, overlay_frame, side_view_vertices
+from fmocap_jax.pipeline.sources import open_source
 from fmocap_jax.render import VIEW_BACKGROUND, render_mesh
 
 SIZE = (120, 160)
@@ -118,15 +119,7 @@ def _frames(count, size=(64, 96)):
 
 
 def _video_frames(path):
-    capture = cv2.VideoCapture(str(path))
-    frames = []
-    while True:
-        ok, frame = capture.read()
-        if not ok:
-            break
-        frames.append(frame)
-    capture.release()
-    return frames
+    return [frame.image for frame in open_source(path).frames()]
 
 
 def test_png_writer_round_trip(tmp_path):
