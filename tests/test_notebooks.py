@@ -1,5 +1,7 @@
-"""Every notebook under notebooks/ runs top to bottom (a notebook that no longer runs fails the build)."""
+"""Every notebook under notebooks/ runs top to bottom (a notebook that no longer runs fails the build),
+and some notebooks' printed results are checked (`CHECKS`)."""
 
+import re
 from pathlib import Path
 
 import nbformat
@@ -7,6 +9,33 @@ import pytest
 from nbclient import NotebookClient
 
 NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
+
+
+def _table_rows(text: str, columns: int) -> dict[str, list[float]]:
+    """`{label: numbers}` of the printed table lines `label  n1  n2 ...` with `columns` numbers (a
+    label's words are one space apart)."""
+    number = r"\s+(-?[\d.]+|nan)"
+    pattern = re.compile(rf"^(\S+(?: \S+)*){number * columns}\s*$", re.MULTILINE)
+    return {m.group(1).strip(): [float(v) for v in m.groups()[1:]] for m in pattern.finditer(text)}
+
+
+def _check_pipeline(notebook, stdout: str) -> None:
+    """03_pipeline: the run's accuracy is in bounds and rotation-aware smoothing helps."""
+    images = [o for cell in notebook.cells if cell.cell_type == "code" for o in cell.get("outputs", [])
+              if o.output_type == "display_data" and "image/png" in o.get("data", {})]
+    assert len(images) >= 2, "the overlay and the parameter plot"
+    run = _table_rows(stdout, 4)  # run, body mm, hand mm, 2D px, reproj px
+    assert run["smooth=False"][0] < 100 and run["smooth=False"][1] < 30, run
+    assert run["smooth=False"][2] < 3 and run["smooth=False"][3] < 5, run
+    rows = _table_rows(stdout, 3)  # run, body mm, hand mm, 2D px
+    raw, on_so3 = rows["smooth=False"], rows["here, on SO(3)"]
+    assert on_so3[0] < raw[0] and on_so3[1] < raw[1], rows
+    # the pipeline smooths rotations on SO(3), as the notebook does itself
+    assert all(abs(a - b) <= 0.05 for a, b in zip(rows["smooth=True"], on_so3)), rows
+    assert rows["here, per component"][0] > 2 * raw[0], rows  # the per-component filter fails at angle pi
+
+
+CHECKS = {"03_pipeline.ipynb": _check_pipeline}
 
 
 def test_there_are_notebooks():
@@ -18,6 +47,9 @@ def test_notebook_runs(path, tmp_path):
     notebook = nbformat.read(path, as_version=4)
     NotebookClient(notebook, timeout=600, kernel_name="python3",
                    resources={"metadata": {"path": str(tmp_path)}}).execute()
-    errors = [o for cell in notebook.cells if cell.cell_type == "code"
-              for o in cell.get("outputs", []) if o.output_type == "error"]
+    outputs = [o for cell in notebook.cells if cell.cell_type == "code" for o in cell.get("outputs", [])]
+    errors = [o for o in outputs if o.output_type == "error"]
     assert not errors
+    if path.name in CHECKS:
+        stdout = "".join(o.text for o in outputs if o.output_type == "stream" and o.name == "stdout")
+        CHECKS[path.name](notebook, stdout)

@@ -105,6 +105,24 @@ def test_resume_after_an_interruption_gives_the_uninterrupted_outputs(model, cli
         assert (reference / name).read_bytes() == (out / name).read_bytes(), name
 
 
+def test_smoothing_keeps_the_track_near_its_frames(model, clip, full_run, tmp_path):
+    """Smoothed rotations stay near the raw ones (the untrained fits' orientation jumps by up to
+    ~30 degrees between frames here): in particular the global orientation, a half turn about x
+    whose rotation vector flips sign between frames (averaged per component it would be ~180 off)."""
+    from fmocap_jax.rotation import axis_angle_to_matrix
+
+    _run(model, clip, tmp_path / "out", smooth=True)
+    raw, smooth = read_track(full_run[0] / "tracks" / "track_000.npz"), read_track(tmp_path / "out" / "tracks" / "track_000.npz")
+    assert bool(smooth["smoothed"]) and not bool(raw["smoothed"])
+    for field in ("global_orient", "body_pose"):
+        a = jax.vmap(axis_angle_to_matrix)(jnp.asarray(raw[field]).reshape(-1, 3))
+        b = jax.vmap(axis_angle_to_matrix)(jnp.asarray(smooth[field]).reshape(-1, 3))
+        cos = (jnp.trace(jnp.swapaxes(a, 1, 2) @ b, axis1=1, axis2=2) - 1.0) / 2.0
+        degrees = np.degrees(np.arccos(np.clip(np.asarray(cos), -1.0, 1.0)))
+        assert degrees.max() < 60.0 and degrees.mean() < 20.0, (field, degrees.max(), degrees.mean())
+    assert not np.array_equal(raw["body_pose"], smooth["body_pose"])
+
+
 def test_resume_with_other_options_is_refused(model, clip, full_run, tmp_path):
     out = tmp_path / "out"
     shutil.copytree(full_run[0], out)

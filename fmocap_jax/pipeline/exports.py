@@ -4,7 +4,7 @@
   links the same tracks);
 * per track `tracks/track_{id:03d}.npz`: the motion over the track's frames (SMPL-X parameters,
   body camera and crop, the 127 joints in image pixels), smoothed over time with the paper's
-  kernel when asked (`smooth_whole_body`; a track's missing frames get zero weight);
+  kernel when asked (`smooth_whole_body`, rotations on SO(3); a track's missing frames get zero weight);
 * `--export bvh`: `tracks/track_{id:03d}.bvh` (55 joints, the model's rest offsets, centimetres,
   y up); the weak-perspective camera has no depth, so the root moves in the image plane only,
   with the track's first frame at the origin's height and metres from the camera's scale;
@@ -97,7 +97,10 @@ def _in_batches(fn, model, arrays: dict[str, np.ndarray], rows: np.ndarray | Non
 
 
 def _smoothed(track: dict[str, np.ndarray], frames: np.ndarray) -> dict[str, np.ndarray]:
-    """The track's parameters and camera smoothed over time; gaps get zero weight."""
+    """The track's parameters and camera smoothed over time with the paper's kernel; gaps get zero
+    weight. Rotations are smoothed on SO(3) (`smooth_rotations`): the paper's per-component filter
+    fails at angle pi, where a person facing the camera's global orientation lives (a half turn
+    about x), since rotation vectors there flip sign from frame to frame."""
     first, count = int(frames[0]), int(frames[-1] - frames[0] + 1)
     rows = frames - first
     dense = {}
@@ -109,7 +112,7 @@ def _smoothed(track: dict[str, np.ndarray], frames: np.ndarray) -> dict[str, np.
     weights[rows] = 1.0
     clip = WholeBody(params=SmplxParams(*(jnp.asarray(dense[f]) for f in PARAM_FIELDS)),
                      camera=jnp.asarray(dense["camera"]), hands_used=jnp.zeros((count, 2), bool))
-    smooth = smooth_whole_body(clip, frame_weights=jnp.asarray(weights))
+    smooth = smooth_whole_body(clip, frame_weights=jnp.asarray(weights), rotation_aware=True)
     out = dict(track)
     for name in PARAM_FIELDS:
         out[name] = np.asarray(getattr(smooth.params, name))[rows].astype(track[name].dtype)
