@@ -338,3 +338,50 @@ def test_a_corrupt_keypoint_file_skips_its_frame_only(model, clip, tmp_path):
     assert victim.name in frames[3]["problem"] and frames[3]["people"] == []
     assert all(len(f["people"]) == 1 for i, f in enumerate(frames) if i != 3)
     assert read_track(out / "tracks" / "track_000.npz")["frame_index"].tolist() == [0, 1, 2, 4, 5, 6, 7]
+
+
+@pytest.fixture(scope="module")
+def network_files(tmp_path_factory):
+    """Freshly initialised hand and body networks saved in our `.npz` format (the same compute as
+    FrankMocap's trained ones)."""
+    from fmocap_jax.regressors import init_body_regressor, init_hand_regressor, save_regressor
+
+    folder = tmp_path_factory.mktemp("nets")
+    key_hand, key_body = jax.random.split(jax.random.PRNGKey(0))
+    save_regressor(folder / "hand.npz", init_hand_regressor(key_hand))
+    save_regressor(folder / "body.npz", init_body_regressor(key_body))
+    return folder / "body.npz", folder / "hand.npz"
+
+
+@pytest.mark.parametrize("detector", ["openpose", "none"])
+def test_copy_paste_with_networks_and_fast_hand_boxes(tmp_path, capsys, clip, network_files, embedded_model_path,
+                                                      detector):
+    """Both networks run (copy-and-paste, no fit); the hand boxes come from the body module's hand
+    joints (the paper's online mode); with keypoints the reprojection error is recorded, without
+    (`--detector none`: the whole image is the body box) it is not."""
+    body, hand = network_files
+    out = tmp_path / "out"
+    argv = ["run", str(clip.video), "--out", str(out), "--mode", "copy-paste", "--detector", detector,
+            "--body-checkpoint", str(body), "--hand-checkpoint", str(hand), "--fast-hand-boxes",
+            "--smplx-model", str(embedded_model_path), "--quiet", "--chunk", "4"]
+    if detector == "openpose":
+        argv += ["--keypoints", str(clip.keypoints_dir)]
+    assert main(argv) == 0, capsys.readouterr().err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["mode"] == "copy-paste" and summary["notes"] == []
+    for frame in summary["frames"]:
+        (person,) = frame["people"]
+        assert person["modules"][:2] == ["body_regressor", "fast_hand_boxes"]
+        assert person["modules"][-1] == "copy_and_paste"
+        for side in ("left", "right"):
+            box = person["hand_boxes"][side]
+            assert (f"{side}_hand_regressor" in person["modules"]) == (box is not None)
+            if box is not None:
+                x, y, w, h = box
+                assert w >= 1 and h >= 1 and x >= 0 and y >= 0 and x + w <= 320 and y + h <= 240
+        if detector == "none":
+            assert person["bbox"] == [0.0, 0.0, 320.0, 240.0] and person["reproj_px"] is None
+        else:
+            assert person["reproj_px"] > 0
+    assert sum(box is not None for f in summary["frames"] for box in f["people"][0]["hand_boxes"].values()) >= NUM_FRAMES
+    assert read_track(out / "tracks" / "track_000.npz")["frame_index"].tolist() == list(range(NUM_FRAMES))
