@@ -354,24 +354,24 @@ def network_files(tmp_path_factory):
 
 
 @pytest.mark.parametrize("detector", ["openpose", "none"])
-def test_copy_paste_with_networks_and_fast_hand_boxes(tmp_path, capsys, clip, network_files, embedded_model_path,
-                                                      detector):
-    """Both networks run (copy-and-paste, no fit); the hand boxes come from the body module's hand
-    joints (the paper's online mode); with keypoints the reprojection error is recorded, without
-    (`--detector none`: the whole image is the body box) it is not."""
+def test_copy_paste_with_networks(tmp_path, capsys, clip, network_files, embedded_model_path, detector):
+    """Both networks run (copy-and-paste, no fit). With OpenPose keypoints the hand boxes are the
+    keypoints' and the reprojection error is recorded; with `--detector none` (the whole image is
+    the body box) the hand boxes come from the body module's hand joints (the paper's online mode,
+    `--fast-hand-boxes`) and there is no reprojection error."""
     body, hand = network_files
     out = tmp_path / "out"
     argv = ["run", str(clip.video), "--out", str(out), "--mode", "copy-paste", "--detector", detector,
-            "--body-checkpoint", str(body), "--hand-checkpoint", str(hand), "--fast-hand-boxes",
+            "--body-checkpoint", str(body), "--hand-checkpoint", str(hand),
             "--smplx-model", str(embedded_model_path), "--quiet", "--chunk", "4"]
-    if detector == "openpose":
-        argv += ["--keypoints", str(clip.keypoints_dir)]
+    argv += ["--keypoints", str(clip.keypoints_dir)] if detector == "openpose" else ["--fast-hand-boxes"]
     assert main(argv) == 0, capsys.readouterr().err
     summary = json.loads((out / "summary.json").read_text())
     assert summary["mode"] == "copy-paste" and summary["notes"] == []
     for frame in summary["frames"]:
         (person,) = frame["people"]
-        assert person["modules"][:2] == ["body_regressor", "fast_hand_boxes"]
+        fast = ["fast_hand_boxes"] if detector == "none" else []
+        assert person["modules"][:1 + len(fast)] == ["body_regressor", *fast]
         assert person["modules"][-1] == "copy_and_paste"
         for side in ("left", "right"):
             box = person["hand_boxes"][side]

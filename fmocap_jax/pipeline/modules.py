@@ -188,7 +188,7 @@ class NetworkRegressors:
             info = crops[i][1]
             modules = ["body_regressor" if self.body is not None else "body_mean_pose"]
             boxes = list(det.hand_boxes)
-            if self.body is not None and (self.fast_hand_boxes or None in boxes):
+            if self.body is not None and (self.fast_hand_boxes or any(b is None for b in boxes)):
                 projected = np.asarray(_hand_joints_image(self.model, bodies[slot], info))
                 for h in range(2):
                     if self.fast_hand_boxes or boxes[h] is None:
