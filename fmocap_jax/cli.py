@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import warnings
 from pathlib import Path
 
 from .errors import FmocapError
@@ -55,6 +56,10 @@ def _run(args: argparse.Namespace) -> None:
     resumed = f" ({report.frames_resumed} done before, skipped)" if report.frames_resumed else ""
     print(f"processed {report.num_frames} frames{resumed} at {report.frames_per_second:.2f} frames/s ({stages})")
     print(f"wrote {len(report.written)} files under {report.out_dir} (see {report.out_dir / 'summary.json'})")
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    print(f"fmocap: warning: {message}", file=sys.stderr)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -122,12 +127,13 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     import jax
-
     # The command owns its process: run computations on the calling thread, which on small CPU
     # machines saves 0.1 ms of thread hand-over per call (see README, "Speed").
     jax.config.update("jax_cpu_enable_async_dispatch", False)
     try:
-        args.func(args)
+        with warnings.catch_warnings():  # a skipped frame or file: one line, like the errors
+            warnings.showwarning = _show_warning
+            args.func(args)
     except (FmocapError, OSError) as err:  # bad input or an unwritable output: one line
         print(f"fmocap: error: {err}", file=sys.stderr)
         return 2

@@ -523,7 +523,7 @@ def test_fit_residual_jacobian_equals_autodiff(embedded, config):
     from fmocap_jax.integration import optimize
 
     model = embedded
-    clip = synthetic_clip(model, jax.random.PRNGKey(5), 2)
+    clip = synthetic_clip(model, jax.random.PRNGKey(5), 2, dtype=jnp.float64)
     frame = jax.tree.map(lambda x: x[1], clip)
     prior = copy_and_paste(model, frame.body, frame.left_hand, frame.right_hand, frame.hands_present)
     init = copy_and_paste(model, frame.body, frame.left_hand, frame.right_hand, frame.hands_present,

@@ -157,12 +157,12 @@ def test_gradient_with_respect_to_a_weight(embedded_model_path):
 
     float64, one frame, started from a converged fit (two fits of 20 steps), so that the returned
     point is a minimum: there the implicit-function derivative is exact, and the unrolled one (the
-    derivative of the 20 steps themselves) agrees with it. Measured: 2.71584e-4 (implicit),
-    2.71583e-4 (unrolled), 2.71589e-4 (finite difference, h = 1 and 0.1).
+    derivative of the 20 steps themselves) agrees with it. Measured: -7.0215e-4 (implicit),
+    -7.02434e-4 (unrolled), -7.02435e-4 (finite difference, h = 0.1; -7.0244e-4 at h = 0.5).
     """
     with jax.enable_x64(True):
         model = fj.load_smplx(embedded_model_path, dtype=jnp.float64)
-        frame = jax.tree.map(lambda x: x[0], synthetic_clip(model, jax.random.PRNGKey(3), 1))
+        frame = jax.tree.map(lambda x: x[0], synthetic_clip(model, jax.random.PRNGKey(3), 1, dtype=jnp.float64))
         prior = copy_and_paste(model, frame.body, frame.left_hand, frame.right_hand, frame.hands_present)
         start = copy_and_paste(model, frame.body, frame.left_hand, frame.right_hand, frame.hands_present,
                                convert_wrists=False)

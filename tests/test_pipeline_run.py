@@ -326,6 +326,15 @@ def test_bad_inputs_exit_2_with_one_line(tmp_path, capsys, clip, embedded_model_
     _one_line_error(capsys, ["run", video, "--keypoints", kp, "--export", "fbx", "--out", out], "fbx")
 
 
+def test_mediapipe_detector_without_mediapipe_exits_2(tmp_path, capsys, clip):
+    import importlib.util
+
+    if importlib.util.find_spec("mediapipe") is not None:
+        pytest.skip("mediapipe is installed here")
+    _one_line_error(capsys, ["run", str(clip.video), "--detector", "mediapipe", "--out", str(tmp_path / "o")],
+                    "mediapipe")
+
+
 def test_a_corrupt_keypoint_file_skips_its_frame_only(model, clip, tmp_path):
     kp = tmp_path / "kp"
     shutil.copytree(clip.keypoints_dir, kp)

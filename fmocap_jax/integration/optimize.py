@@ -300,10 +300,6 @@ def _cost(residuals: Array) -> Array:
 
 def _check_frame(init: WholeBody, observation: KeypointObservation, config: FitConfig) -> None:
     k = config.keypoints.num_keypoints
-    if jax.config.jax_enable_x64 and init.params.body_pose.dtype != jnp.float64:
-        raise ValueError("with jax_enable_x64 on, fit float64 inputs, or fit float32 ones under "
-                         "`jax.enable_x64(False)`: optimistix keeps its trust-region step in the default "
-                         "float dtype, which would mix float64 into a float32 solve")
     if init.params.body_pose.shape != (21, 3):
         raise ValueError(f"expected one frame (body_pose (21, 3)), got {init.params.body_pose.shape}; "
                          "batch with fit_whole_body_frames")
@@ -333,8 +329,7 @@ def fit_whole_body(
     dtype = init.params.body_pose.dtype
     dims = config.hand_pose_dims
     bases = jnp.stack([_hand_basis(model, s, dims, dtype) for s in HAND_ORDER]).reshape(2, dims, _NUM_HAND_POSE)
-    weights = jax.tree.map(lambda w: jnp.asarray(w, dtype), config.weights)  # residuals in the variables' dtype
-    problem = _Problem(model, weights, init, prior, observation, bases, wrist_global_rotmats(prior.params))
+    problem = _Problem(model, config.weights, init, prior, observation, bases, wrist_global_rotmats(prior.params))
     y0 = FitVariables(init.params.global_orient, init.params.body_pose, jnp.zeros(dims, dtype),
                       jnp.zeros(dims, dtype), init.params.betas, init.camera)
 
