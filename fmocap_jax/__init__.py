@@ -29,6 +29,16 @@ from .errors import CheckpointError as CheckpointError
 from .errors import FmocapError as FmocapError
 from .errors import ModelFileError as ModelFileError
 from .errors import UnsafePickleError as UnsafePickleError
+from .evaluation import auc_pck as auc_pck
+from .evaluation import end_point_errors as end_point_errors
+from .evaluation import f_score as f_score
+from .evaluation import freihand_benchmark as freihand_benchmark
+from .evaluation import hand_benchmark_2d as hand_benchmark_2d
+from .evaluation import hand_benchmark_3d as hand_benchmark_3d
+from .evaluation import pa_mpjpe as pa_mpjpe
+from .evaluation import pa_mpvpe as pa_mpvpe
+from .evaluation import pck_curve as pck_curve
+from .evaluation import procrustes_align as procrustes_align
 from .hand_model import hand_forward as hand_forward
 from .hand_model import hand_joints as hand_joints
 from .hand_model import hand_params_from_vector as hand_params_from_vector

@@ -13,7 +13,7 @@
      (`pipeline.simulated.SimulatedRegressors`: the truth with the errors of a regressor: 15
      degrees per body joint, 30 at the wrists, 5 for the hands' orientations, 10 per finger joint).
 
-3. An accuracy table against the truth (`pipeline.evaluation.track_accuracy`: body and hand joint
+3. An accuracy table against the truth (`pipeline.accuracy.track_accuracy`: body and hand joint
    errors in mm, 2D keypoint error in px, the fit's reprojection error) and each run's frames per
    second (the per-frame stages after the first chunk, which compiles the programs), also written
    to `OUT/accuracy.json`.
@@ -32,7 +32,7 @@ import numpy as np
 from .atomic_files import atomic_write_json
 from .body_model import load_smplx
 from .pipeline.demo_clip import write_demo_clip
-from .pipeline.evaluation import track_accuracy
+from .pipeline.accuracy import track_accuracy
 from .pipeline.exports import read_track
 from .pipeline.modules import NetworkRegressors
 from .pipeline.run import RunOptions, run_pipeline
