@@ -23,29 +23,3 @@ from .metrics import precision_recall as precision_recall
 from .metrics import procrustes_align as procrustes_align
 from .metrics import procrustes_transform as procrustes_transform
 from .metrics import RHD_ORDER as RHD_ORDER
-
-__all__ = [
-    "ALIGNMENTS",
-    "align",
-    "align_root_scale_hand3d",
-    "align_root_scale_minimal_hand",
-    "aligned_vertices",
-    "apply_similarity",
-    "auc_pck",
-    "auc_pck_hand3d_slice",
-    "end_point_errors",
-    "evaluate_keypoints",
-    "f_score",
-    "freihand_benchmark",
-    "hand_benchmark_2d",
-    "hand_benchmark_3d",
-    "keypoint_errors",
-    "no_alignment",
-    "pa_mpjpe",
-    "pa_mpvpe",
-    "pck_curve",
-    "precision_recall",
-    "procrustes_align",
-    "procrustes_transform",
-    "RHD_ORDER",
-]
