@@ -16,6 +16,7 @@ The fit's weights follow what ran: an untrained module's prediction (the mean po
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from typing import NamedTuple
 
@@ -82,6 +83,7 @@ def _copy_paste_init_batch(model: SmplxModel, body, left, right, present) -> Who
     return jax.vmap(paste)(body, left, right, present)
 
 
+@functools.partial(jax.jit, static_argnums=1)
 def _reprojection_batch(model: SmplxModel, keypoint_set: KeypointSet, whole_body: WholeBody, observation):
     ids = tuple(keypoint_set.model_joint_ids)
 
@@ -90,9 +92,6 @@ def _reprojection_batch(model: SmplxModel, keypoint_set: KeypointSet, whole_body
         return mean_reprojection_px(joints, wb.camera, obs, keypoint_set)
 
     return jax.vmap(one)(whole_body, observation)
-
-
-_reprojection_batch = jax.jit(_reprojection_batch, static_argnums=1)
 
 
 def _finite(x) -> float | None:

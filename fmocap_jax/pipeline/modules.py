@@ -36,7 +36,8 @@ from ..hand_model import HandParams
 from ..integration.keypoints import KeypointSet
 from ..integration.kinematics import keypoints_3d
 from ..preprocess import body_crop, hand_crop, unflip_left_hand_output
-from ..regressor_outputs import BodyPrediction, HandPrediction, body_prediction_joints_image
+from ..regressor_outputs import (BodyPrediction, HandPrediction, body_prediction_joints_image,
+                                 hand_prediction_from_vector)
 from ..regressors import BodyRegressor, HandRegressor, body_regressor, hand_regressor
 from .detection import Detection, hand_box_from_points
 from .sources import Frame
@@ -235,10 +236,6 @@ class NetworkRegressors:
         if self.hand is None:
             return [mean_hand_prediction() for _ in jobs]
         vectors = np.asarray(hand_regressor(self.hand, _padded([crop for _, _, (crop, _) in jobs])))[: len(jobs)]
-        out = []
-        for (_, h, _), vector in zip(jobs, vectors):
-            vector = unflip_left_hand_output(vector) if h == 0 else vector
-            out.append(HandPrediction(camera=vector[:3], params=HandParams(
-                global_orient=vector[3:6], hand_pose=vector[6:51].reshape(15, 3), betas=vector[51:61])))
-        return out
+        return [hand_prediction_from_vector(unflip_left_hand_output(vector) if h == 0 else vector)
+                for (_, h, _), vector in zip(jobs, vectors)]
 
