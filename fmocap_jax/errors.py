@@ -17,3 +17,11 @@ class UnsafePickleError(FmocapError):
 
 class CheckpointError(FmocapError):
     """A PyTorch checkpoint file is missing, unreadable, truncated, corrupt, or in an unknown format."""
+
+
+class DatasetError(FmocapError):
+    """A dataset folder or annotation file is missing, unreadable, or not in the dataset's official layout."""
+
+
+class TrainingStateError(FmocapError):
+    """A training checkpoint is missing, corrupt, or belongs to another configuration."""

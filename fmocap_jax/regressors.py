@@ -70,7 +70,7 @@ import numpy as np
 from jaxtyping import Array, Float
 
 from .errors import CheckpointError
-from .resnet import init_resnet50, resnet50_features, resnet50_params_from_state_dict
+from .resnet import init_resnet50, resnet50_features, resnet50_params_from_state_dict, resnet50_trunk_train
 from .rotation import matrix_to_rot6d, rot6d_to_matrix
 from .torch_checkpoint import flatten_state_dict, load_torch_checkpoint, state_dict_from_checkpoint, strip_prefix
 
@@ -84,11 +84,13 @@ __all__ = [
     "body_regressor",
     "body_regressor_from_state_dict",
     "body_regressor_single",
+    "body_regressor_train_single",
     "body_init_pose",
     "hand_mean_params",
     "hand_regressor",
     "hand_regressor_from_state_dict",
     "hand_regressor_single",
+    "hand_regressor_train_single",
     "init_body_regressor",
     "init_hand_regressor",
     "load_frankmocap_body",
@@ -172,6 +174,17 @@ def _check_image(image: Array) -> None:
         raise ValueError(f"expected one (H, W, 3) image, got shape {image.shape}; batch with jax.vmap")
 
 
+def _hand_head(net: HandRegressor, x: Float[Array, "2048"]) -> Float[Array, "61"]:
+    """The hand network after the trunk: pooled features -> the 61-vector (iterations included)."""
+    relu = jax.nn.relu
+    x = relu(_linear(net.fc1, relu(x)))  # main_encoder: flatten -> relu -> fc1 -> relu
+    feat = relu(_linear(net.feat_encoder, relu(x)))  # feat_encoder: relu, linear, relu
+    p = net.mean_params.astype(feat.dtype)
+    for _ in range(HAND_NUM_ITER):
+        p = p + _linear(net.regressor, jnp.concatenate([feat, p]))
+    return p
+
+
 def hand_regressor_single(net: HandRegressor, image: Float[Array, "224 224 3"]) -> Float[Array, "61"]:
     """The hand network on one crop.
 
@@ -185,14 +198,41 @@ def hand_regressor_single(net: HandRegressor, image: Float[Array, "224 224 3"]) 
         (61,) `[s, tx, ty | wrist aa (3) | 15 x 3 finger aa | 10 betas]`, the mean included.
     """
     _check_image(image)
-    relu = jax.nn.relu
-    x = resnet50_features(net.resnet, image)  # (2048,)
-    x = relu(_linear(net.fc1, relu(x)))  # main_encoder: flatten -> relu -> fc1 -> relu
-    feat = relu(_linear(net.feat_encoder, relu(x)))  # feat_encoder: relu, linear, relu
-    p = net.mean_params.astype(feat.dtype)
-    for _ in range(HAND_NUM_ITER):
-        p = p + _linear(net.regressor, jnp.concatenate([feat, p]))
-    return p
+    return _hand_head(net, resnet50_features(net.resnet, image))
+
+
+def hand_regressor_train_single(
+    net: HandRegressor, image: Float[Array, "S S 3"], *, axis_name: str = "batch"
+) -> tuple[Float[Array, "61"], dict]:
+    """`hand_regressor_single` in training mode (torch's `model.train()`), for one example under
+    `jax.vmap(..., axis_name=axis_name)`: every BN normalises with the statistics of the whole
+    vmapped batch (`resnet.resnet50_trunk_train`). FrankMocap's hand network has no dropout.
+
+    Returns:
+        `(vector, batch_stats)`: the (61,) output and the BN batch statistics, to be applied with
+        `resnet.update_running_stats` (identical across the batch: vmap them with `out_axes=None`).
+    """
+    _check_image(image)
+    fmap, stats = resnet50_trunk_train(net.resnet, image, axis_name=axis_name)
+    return _hand_head(net, jnp.mean(fmap, axis=(0, 1))), stats
+
+
+def _body_head(
+    net: BodyRegressor, xf: Float[Array, "2048"]
+) -> tuple[Float[Array, "24 3 3"], Float[Array, "10"], Float[Array, "3"]]:
+    """HMR's iterative regressor after the trunk (dropouts are the identity: inference and our
+    training alike; SPIN's dropout is not reproduced)."""
+    pose = net.init_pose.astype(xf.dtype)
+    shape = net.init_shape.astype(xf.dtype)
+    cam = net.init_cam.astype(xf.dtype)
+    for _ in range(BODY_NUM_ITER):
+        xc = jnp.concatenate([xf, pose, shape, cam])
+        xc = _linear(net.fc2, _linear(net.fc1, xc))  # drop1 / drop2: identity
+        pose = pose + _linear(net.decpose, xc)
+        shape = shape + _linear(net.decshape, xc)
+        cam = cam + _linear(net.deccam, xc)
+    rotmats = jax.vmap(rot6d_to_matrix)(pose.reshape(BODY_NUM_JOINTS, 6))
+    return rotmats, shape, cam
 
 
 def body_regressor_single(
@@ -210,18 +250,21 @@ def body_regressor_single(
         SMPL-X uses joints 0-21), betas (10,), camera (3,) `[s, tx, ty]` (scale then translate).
     """
     _check_image(image)
-    xf = resnet50_features(net.resnet, image)  # (2048,)
-    pose = net.init_pose.astype(xf.dtype)
-    shape = net.init_shape.astype(xf.dtype)
-    cam = net.init_cam.astype(xf.dtype)
-    for _ in range(BODY_NUM_ITER):
-        xc = jnp.concatenate([xf, pose, shape, cam])
-        xc = _linear(net.fc2, _linear(net.fc1, xc))  # drop1 / drop2: identity at inference
-        pose = pose + _linear(net.decpose, xc)
-        shape = shape + _linear(net.decshape, xc)
-        cam = cam + _linear(net.deccam, xc)
-    rotmats = jax.vmap(rot6d_to_matrix)(pose.reshape(BODY_NUM_JOINTS, 6))
-    return rotmats, shape, cam
+    return _body_head(net, resnet50_features(net.resnet, image))
+
+
+def body_regressor_train_single(
+    net: BodyRegressor, image: Float[Array, "S S 3"], *, axis_name: str = "batch"
+) -> tuple[tuple[Float[Array, "24 3 3"], Float[Array, "10"], Float[Array, "3"]], dict]:
+    """`body_regressor_single` in training mode for one example under
+    `jax.vmap(..., axis_name=axis_name)` (batch-statistics BN, as `hand_regressor_train_single`).
+
+    Returns:
+        `((rotmats, betas, camera), batch_stats)`.
+    """
+    _check_image(image)
+    fmap, stats = resnet50_trunk_train(net.resnet, image, axis_name=axis_name)
+    return _body_head(net, jnp.mean(fmap, axis=(0, 1))), stats
 
 
 @jax.jit
