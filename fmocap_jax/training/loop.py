@@ -172,7 +172,7 @@ def make_train_step(
         params = optax.apply_updates(state.params, updates)
         params = eqx.tree_at(lambda p: p.resnet, params,
                              update_running_stats(params.resnet, stats, config.bn_momentum))
-        metrics = {"loss": loss, **terms, "grad_norm": optax.global_norm(grads)}
+        metrics = {"loss": loss, **terms, "grad_norm": optax.tree.norm(grads)}
         return TrainState(step=state.step + 1, params=params, opt_state=opt_state), metrics
 
     if mesh is None:

@@ -1,0 +1,163 @@
+"""The training run: an interrupted and resumed run equals an uninterrupted one; 2 devices equal 1;
+checkpoints refuse the wrong run; the optimiser leaves BN statistics and buffers to the step."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fmocap_jax.body_model import load_smplx
+from fmocap_jax.errors import TrainingStateError
+from fmocap_jax.training.checkpoints import load_checkpoint, save_checkpoint
+from fmocap_jax.training.hand_recipe import HandTrainConfig, train_hand
+from fmocap_jax.training.loop import OptimizerConfig, init_train_state, make_optimizer, trainable_mask
+from fmocap_jax.training.samples import HandSample
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class TinyHands:
+    """Random images with random hand-like keypoints; some samples with 3D and pose, one left."""
+
+    def __init__(self, name: str, n: int, seed: int):
+        self.name, self.n, self.seed = name, n, seed
+
+    def __len__(self):
+        return self.n
+
+    def __getitem__(self, i):
+        rng = np.random.default_rng([self.seed, i])
+        image = rng.integers(0, 255, (40, 48, 3), dtype=np.uint8)
+        kp2d = (rng.uniform(10, 30, (21, 2))).astype(np.float32)
+        kp3d = (rng.normal(0, 0.03, (21, 3)) + [0, 0, 0.5]).astype(np.float32) if i % 2 == 0 else None
+        pose = rng.normal(0, 0.3, (15, 3)).astype(np.float32) if i % 3 == 0 else None
+        return HandSample(image=image, keypoints_2d=kp2d, visible=rng.random(21) > 0.2,
+                          side="left" if i == 1 else "right", keypoints_3d=kp3d, hand_pose=pose,
+                          dataset=self.name, sample_id=str(i))
+
+
+CONFIG = HandTrainConfig(name="test", datasets=(("a", 1.0), ("b", 2.0)), augmentation="full", image_size=32,
+                         batch_size=4, steps=4, log_every=1, eval_every=100, checkpoint_every=100,
+                         clip_norm=10.0)
+
+
+@pytest.fixture(scope="module")
+def model(embedded_model_path):
+    return load_smplx(embedded_model_path)
+
+
+def _datasets():
+    return [TinyHands("a", 7, 1), TinyHands("b", 5, 2)]
+
+
+def _leaves(path):
+    with np.load(path, allow_pickle=False) as data:
+        return {k: np.array(data[k]) for k in data.files if k != "__metadata__"}
+
+
+def _log(path):
+    return [{k: v for k, v in r.items() if k != "steps_per_s"}
+            for r in map(json.loads, Path(path).read_text().splitlines())]
+
+
+def test_resumed_run_equals_uninterrupted(model, tmp_path):
+    full = train_hand(CONFIG, tmp_path / "full", model, _datasets(), progress=False)
+    assert full["finished"] and full["steps"] == 4
+    part = train_hand(CONFIG, tmp_path / "part", model, _datasets(), progress=False, stop_after=2)
+    assert not part["finished"] and part["steps"] == 2
+    assert not (tmp_path / "part" / "hand_regressor.npz").exists()
+    rest = train_hand(CONFIG, tmp_path / "part", model, _datasets(), progress=False)
+    assert rest["finished"] and rest["steps"] == 4
+
+    a, b = _leaves(tmp_path / "full" / "checkpoint.npz"), _leaves(tmp_path / "part" / "checkpoint.npz")
+    assert a.keys() == b.keys()
+    for k in a:
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+    assert _log(tmp_path / "full" / "train_log.jsonl") == _log(tmp_path / "part" / "train_log.jsonl")
+    assert rest["loss_first"] == full["loss_first"] and rest["loss_last"] == full["loss_last"]
+    assert np.isfinite(full["loss_last"])
+    # the trained network is saved in the pipeline's format
+    assert (tmp_path / "full" / "hand_regressor.npz").exists()
+
+    # a run folder of another configuration is refused in one line
+    other = HandTrainConfig(**{**CONFIG.__dict__, "learning_rate": 5e-5})
+    with pytest.raises(TrainingStateError, match="another configuration"):
+        train_hand(other, tmp_path / "full", model, _datasets(), progress=False)
+    # a corrupt checkpoint too
+    (tmp_path / "part" / "checkpoint.npz").write_bytes(b"PK\x03\x04 not a zip")
+    with pytest.raises(TrainingStateError, match="not a readable training checkpoint"):
+        train_hand(CONFIG, tmp_path / "part", model, _datasets(), progress=False)
+
+
+def test_optimizer_never_moves_buffers_and_checkpoint_round_trips(tmp_path):
+    params = {"resnet": {"bn1": {"weight": jnp.ones(3), "running_mean": jnp.zeros(3)}},
+              "mean_params": jnp.ones(2), "w": jnp.ones(2)}
+    mask = trainable_mask(params)
+    assert mask["w"] and mask["resnet"]["bn1"]["weight"]
+    assert not mask["mean_params"] and not mask["resnet"]["bn1"]["running_mean"]
+    opt = make_optimizer(params, OptimizerConfig(learning_rate=0.1, clip_norm=1.0))
+    state = init_train_state(params, opt)
+    grads = jax.tree.map(lambda x: 100.0 * jnp.ones_like(x), params)
+    updates, _ = opt.update(grads, state.opt_state, params)
+    assert float(jnp.abs(updates["mean_params"]).max()) == 0.0
+    assert float(jnp.abs(updates["resnet"]["bn1"]["running_mean"]).max()) == 0.0
+    np.testing.assert_allclose(np.asarray(updates["w"]), -0.1, rtol=1e-5)  # Adam's first step: -lr sign(g)
+
+    save_checkpoint(tmp_path / "c.npz", state, fingerprint="abc", data_order={"examples": 3})
+    back, meta = load_checkpoint(tmp_path / "c.npz", state, fingerprint="abc")
+    assert meta["data_order"] == {"examples": 3}
+    for x, y in zip(jax.tree.leaves(state), jax.tree.leaves(back)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    with pytest.raises(TrainingStateError, match="do not match"):
+        load_checkpoint(tmp_path / "c.npz", {"other": jnp.zeros(1)}, fingerprint="abc")
+    with pytest.raises(TrainingStateError, match="no such checkpoint"):
+        load_checkpoint(tmp_path / "missing.npz", state, fingerprint="abc")
+
+
+_TWO_DEVICES = textwrap.dedent("""
+    import json, sys
+    import jax, numpy as np
+    sys.path.insert(0, {tests!r})
+    from test_hand_training import CONFIG, _datasets
+    from fmocap_jax.body_model import load_smplx
+    from fmocap_jax.training.hand_recipe import train_hand
+    assert len(jax.devices()) == 2, jax.devices()
+    model = load_smplx({model!r})
+    config = CONFIG.__class__(**{{**CONFIG.__dict__, "steps": 2}})
+    out = {{}}
+    for n in (1, 2):
+        s = train_hand(config, {tmp!r} + f"/d{{n}}", model, _datasets(), num_devices=n, progress=False)
+        out[n] = s["loss_last"]
+    a = np.load({tmp!r} + "/d1/checkpoint.npz"); b = np.load({tmp!r} + "/d2/checkpoint.npz")
+    # Adam moves a weight by about lr a step whatever the gradient's size, so a near-zero gradient whose
+    # sign rounds differently moves it by up to 2 lr a step: that much is allowed on top of 1e-3 relative.
+    slack = 2 * config.learning_rate * config.steps
+    excess = [float(max(np.max(np.abs(a[k] - b[k])) - slack, 0.0) / (np.max(np.abs(a[k])) + 1e-12))
+              for k in a.files if k != "__metadata__" and a[k].size]
+    logs = [[json.loads(line) for line in open({tmp!r} + f"/d{{n}}/train_log.jsonl")] for n in (1, 2)]
+    print(json.dumps({{"loss": out, "max_excess": max(excess),
+                       "grad_norms": [[r["grad_norm"] for r in log] for log in logs]}}))
+""")
+
+
+def test_two_devices_equal_one(embedded_model_path, tmp_path):
+    code = _TWO_DEVICES.format(tests=str(ROOT / "tests"), model=str(embedded_model_path), tmp=str(tmp_path))
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_ENABLE_X64": "0"}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600,
+                          cwd=str(ROOT))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    loss1, loss2 = result["loss"]["1"], result["loss"]["2"]
+    assert loss1 == pytest.approx(loss2, rel=1e-4)
+    # the same program with its reductions split over two devices: float32 rounding only
+    np.testing.assert_allclose(*result["grad_norms"], rtol=1e-4)
+    assert result["max_excess"] < 1e-3
