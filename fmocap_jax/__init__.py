@@ -113,3 +113,12 @@ from .rotation import rot6d_to_matrix as rot6d_to_matrix
 from .synthetic import default_model_path as default_model_path
 from .synthetic import write_synthetic_smplx as write_synthetic_smplx
 from .torch_checkpoint import load_torch_checkpoint as load_torch_checkpoint
+from .training import body_loss as body_loss
+from .training import BodyTrainConfig as BodyTrainConfig
+from .training import hand_loss as hand_loss
+from .training import HandLossWeights as HandLossWeights
+from .training import HandSample as HandSample
+from .training import HandTrainConfig as HandTrainConfig
+from .training import make_train_step as make_train_step
+from .training import train_body as train_body
+from .training import train_hand as train_hand

@@ -39,6 +39,7 @@ __all__ = [
     "HandPrediction",
     "body_prediction_joints_image",
     "body_prediction_to_smplx",
+    "fit_betas",
     "hand_prediction_from_vector",
     "hand_prediction_geometry",
 ]
@@ -84,7 +85,7 @@ class BodyPrediction(NamedTuple):
     """`[s, tx, ty]`: the body weak-perspective camera (scale then translate) of the 224 crop."""
 
 
-def _fit_betas(betas: Float[Array, "n"], num_betas: int) -> Float[Array, "num_betas"]:
+def fit_betas(betas: Float[Array, "n"], num_betas: int) -> Float[Array, "num_betas"]:
     """The first `num_betas` coefficients, zero-padded when fewer are given."""
     betas = betas[:num_betas]
     return jnp.concatenate([betas, jnp.zeros(num_betas - betas.shape[0], betas.dtype)])
@@ -122,7 +123,7 @@ def hand_prediction_geometry(
         (metres); their hand-camera images `u = 112 s (X + tx) + 112` in the crop; and in the image
         `x = u / r + x0`.
     """
-    params = prediction.params._replace(betas=_fit_betas(prediction.params.betas, model.num_betas))
+    params = prediction.params._replace(betas=fit_betas(prediction.params.betas, model.num_betas))
     posed = hand_forward(model, hand, params)
     vertices_crop = project_hand_weak_perspective_3d(posed.vertices, prediction.camera)
     joints_crop = project_hand_weak_perspective_3d(posed.joints, prediction.camera)[:, :2]
@@ -150,7 +151,7 @@ def body_prediction_to_smplx(model: SmplxModel, prediction: BodyPrediction) -> S
     axis_angles = jax.vmap(matrix_to_axis_angle)(prediction.rotmats[:SMPLX_BODY_JOINTS])
     rest = SmplxParams.zeros(model, dtype=prediction.rotmats.dtype)
     return rest._replace(global_orient=axis_angles[0], body_pose=axis_angles[1:],
-                         betas=_fit_betas(prediction.betas, model.num_betas).astype(rest.betas.dtype))
+                         betas=fit_betas(prediction.betas, model.num_betas).astype(rest.betas.dtype))
 
 
 @jax.jit

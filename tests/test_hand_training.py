@@ -124,40 +124,50 @@ def test_optimizer_never_moves_buffers_and_checkpoint_round_trips(tmp_path):
 
 
 _TWO_DEVICES = textwrap.dedent("""
-    import json, sys
+    import contextlib, io, json, sys
     import jax, numpy as np
-    sys.path.insert(0, {tests!r})
-    from test_hand_training import CONFIG, _datasets
-    from fmocap_jax.body_model import load_smplx
-    from fmocap_jax.training.hand_recipe import train_hand
+    sys.path.insert(0, {experiments!r})
+    import train_hand
     assert len(jax.devices()) == 2, jax.devices()
-    model = load_smplx({model!r})
-    config = CONFIG.__class__(**{{**CONFIG.__dict__, "steps": 2}})
-    out = {{}}
+    lines = {{}}
     for n in (1, 2):
-        s = train_hand(config, {tmp!r} + f"/d{{n}}", model, _datasets(), num_devices=n, progress=False)
-        out[n] = s["loss_last"]
+        out = io.StringIO()
+        with contextlib.redirect_stdout(out):
+            code = train_hand.main(["--preset", "smoke", "--steps", "2", "--devices", str(n), "--json",
+                                    "--no-progress", "--model", {model!r}, "--out", {tmp!r} + f"/d{{n}}"])
+        assert code == 0, code
+        lines[n] = json.loads(out.getvalue().strip().splitlines()[-1])  # the contract: JSON on the last line
     a = np.load({tmp!r} + "/d1/checkpoint.npz"); b = np.load({tmp!r} + "/d2/checkpoint.npz")
     # Adam moves a weight by about lr a step whatever the gradient's size, so a near-zero gradient whose
     # sign rounds differently moves it by up to 2 lr a step: that much is allowed on top of 1e-3 relative.
-    slack = 2 * config.learning_rate * config.steps
-    excess = [float(max(np.max(np.abs(a[k] - b[k])) - slack, 0.0) / (np.max(np.abs(a[k])) + 1e-12))
+    lr, steps = 3e-4, 2
+    excess = [float(max(np.max(np.abs(a[k] - b[k])) - 2 * lr * steps, 0.0) / (np.max(np.abs(a[k])) + 1e-12))
               for k in a.files if k != "__metadata__" and a[k].size]
     logs = [[json.loads(line) for line in open({tmp!r} + f"/d{{n}}/train_log.jsonl")] for n in (1, 2)]
-    print(json.dumps({{"loss": out, "max_excess": max(excess),
+    print(json.dumps({{"runs": lines, "max_excess": max(excess),
+                       "losses": [[r["loss"] for r in log] for log in logs],
                        "grad_norms": [[r["grad_norm"] for r in log] for log in logs]}}))
 """)
 
 
-def test_two_devices_equal_one(embedded_model_path, tmp_path):
-    code = _TWO_DEVICES.format(tests=str(ROOT / "tests"), model=str(embedded_model_path), tmp=str(tmp_path))
+def test_smoke_cli_two_devices_equal_one(embedded_model_path, tmp_path):
+    """`train_hand.py --preset smoke --json --devices N`: the last line is the JSON contract, and the
+    data-parallel run on 2 (CPU) devices gives the 1-device result."""
+    code = _TWO_DEVICES.format(experiments=str(ROOT / "experiments"), model=str(embedded_model_path),
+                               tmp=str(tmp_path))
     env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_ENABLE_X64": "0"}
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600,
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=900,
                           cwd=str(ROOT))
     assert proc.returncode == 0, proc.stderr[-3000:]
     result = json.loads(proc.stdout.strip().splitlines()[-1])
-    loss1, loss2 = result["loss"]["1"], result["loss"]["2"]
-    assert loss1 == pytest.approx(loss2, rel=1e-4)
+    one, two = result["runs"]["1"], result["runs"]["2"]
+    for run in (one, two):
+        assert {"steps", "loss_first", "loss_last", "auc_first", "auc_last"} <= run.keys()
+        assert run["steps"] == 2 and 0.0 <= run["auc_first"] <= 1.0 and np.isfinite(run["loss_last"])
+    assert (one["devices"], two["devices"]) == (1, 2)
+    assert one["loss_first"] == pytest.approx(two["loss_first"], rel=1e-5)
+    assert one["auc_first"] == two["auc_first"]  # the same initial network, evaluated alike
+    np.testing.assert_allclose(*result["losses"], rtol=1e-4)
     # the same program with its reductions split over two devices: float32 rounding only
     np.testing.assert_allclose(*result["grad_norms"], rtol=1e-4)
     assert result["max_excess"] < 1e-3

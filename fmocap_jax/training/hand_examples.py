@@ -12,19 +12,13 @@
    into offsets from the model's mean hand (what the network regresses);
 5. keypoints leaving the crop become invisible; the image is normalised as the network expects.
 
-`MixedHandStream` is the data order: an endless, seeded stream of `(dataset, index)` draws. Each
-example picks its dataset by the per-dataset sampling weights (`rng([seed, 1, k])` for example `k`),
-and each dataset is walked in epochs, a fresh permutation per epoch (`rng([seed, 2, d, epoch])`).
-Its position (`DataOrder`: examples drawn, draws per dataset) is what a checkpoint stores, and the
-example's augmentation seed is `[seed, 3, k]`, so a resumed run sees exactly the batches an
-uninterrupted one would. Samples with no visible keypoint are skipped (and counted), the next draw
-taking their place.
+`training.streams.MixedStream` mixes datasets and orders the draws; `prepare_hand_example` and
+`stack_examples` are what it is given for hands.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import functools
 from collections.abc import Sequence
 
 import cv2
@@ -34,9 +28,9 @@ from ..preprocess import hand_crop_box
 from .augment import NO_AUGMENTATION, Augmentation, augment
 from .hand_losses import HandExample
 from .hand_preprocess import mirror_sample_to_right, rescale_to_knuckle
-from .samples import HandDataset, HandSample
+from .samples import HandSample
 
-__all__ = ["DataOrder", "HandReference", "MixedHandStream", "prepare_hand_example", "stack_examples"]
+__all__ = ["HandReference", "keypoint_box", "prepare_hand_example", "square_crop", "stack_examples"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,9 +43,29 @@ class HandReference:
     """Middle-finger MCP->PIP length of our model's hand, metres (`hand_preprocess.reference_knuckle_length`)."""
 
 
-def _keypoint_box(points: np.ndarray) -> tuple[float, float, float, float]:
+def keypoint_box(points: np.ndarray) -> tuple[float, float, float, float]:
+    """`(x0, y0, w, h)` of (N, 2) image points (at least 1 px each way)."""
     lo, hi = points.min(axis=0), points.max(axis=0)
     return float(lo[0]), float(lo[1]), float(max(hi[0] - lo[0], 1.0)), float(max(hi[1] - lo[1], 1.0))
+
+
+def square_crop(image: np.ndarray, points: np.ndarray, image_size: int) -> tuple[np.ndarray, int, int, int] | None:
+    """The hand crop "given by 2D hand keypoints": FrankMocap's square-and-margin box around `points`
+    (`preprocess.hand_crop_box`), zero-padded to a square at its bottom/right where the image ends,
+    resized to `image_size`.
+
+    Returns:
+        `(crop (S, S, 3) uint8, x0, y0, side)`: crop pixel `u` is image pixel `x0 + u * side / S`;
+        None if the box is empty.
+    """
+    x0, y0, x1, y1 = hand_crop_box(image.shape, keypoint_box(points))
+    if x1 <= x0 or y1 <= y0:
+        return None
+    side = max(x1 - x0, y1 - y0)
+    square = np.zeros((side, side, 3), np.uint8)
+    square[: y1 - y0, : x1 - x0] = image[y0:y1, x0:x1]
+    interpolation = cv2.INTER_AREA if side > image_size else cv2.INTER_LINEAR
+    return cv2.resize(square, (image_size, image_size), interpolation=interpolation), x0, y0, side
 
 
 def prepare_hand_example(
@@ -75,14 +89,10 @@ def prepare_hand_example(
     if not visible.any():
         return None
     kp2d = np.asarray(sample.keypoints_2d, np.float64)
-    x0, y0, x1, y1 = hand_crop_box(sample.image.shape, _keypoint_box(kp2d[visible]))
-    if x1 <= x0 or y1 <= y0:
+    cropped = square_crop(sample.image, kp2d[visible], image_size)
+    if cropped is None:
         return None
-    side = max(x1 - x0, y1 - y0)
-    square = np.zeros((side, side, 3), np.uint8)
-    square[: y1 - y0, : x1 - x0] = sample.image[y0:y1, x0:x1]
-    crop = cv2.resize(square, (image_size, image_size), interpolation=cv2.INTER_AREA
-                      if side > image_size else cv2.INTER_LINEAR)
+    crop, x0, y0, side = cropped
     kp_crop = (kp2d - np.array([x0, y0])) * (image_size / side)
 
     kp3d = None if sample.keypoints_3d is None else np.asarray(sample.keypoints_3d, np.float64)
@@ -113,84 +123,3 @@ def prepare_hand_example(
 def stack_examples(examples: Sequence[HandExample]) -> HandExample:
     """A batch: every field stacked along a new leading axis."""
     return HandExample(*(np.stack(fields) for fields in zip(*examples)))
-
-
-@dataclasses.dataclass(frozen=True)
-class DataOrder:
-    """The position of a `MixedHandStream` (JSON-able, stored in checkpoints)."""
-
-    examples: int = 0
-    """Draws taken so far (skipped samples included)."""
-    draws: tuple[int, ...] = ()
-    """Draws taken from each dataset."""
-    skipped: int = 0
-
-    def to_json(self) -> dict:
-        return {"examples": self.examples, "draws": list(self.draws), "skipped": self.skipped}
-
-    @classmethod
-    def from_json(cls, obj: dict) -> DataOrder:
-        return cls(int(obj["examples"]), tuple(int(d) for d in obj["draws"]), int(obj.get("skipped", 0)))
-
-
-class MixedHandStream:
-    """Several hand datasets mixed by sampling weights; a deterministic function of the seed.
-
-    Args:
-        datasets: the training datasets (`HandDataset`s).
-        weights: one sampling weight per dataset (normalised here).
-        reference: for `prepare_hand_example`.
-        image_size: the crop side.
-        augmentation: the augmentation switches.
-        seed: the run's data seed.
-    """
-
-    def __init__(self, datasets: Sequence[HandDataset], weights: Sequence[float], reference: HandReference, *,
-                 image_size: int, augmentation: Augmentation, seed: int = 0):
-        if not datasets or len(datasets) != len(weights):
-            raise ValueError("one weight per dataset, at least one dataset")
-        w = np.asarray(weights, np.float64)
-        if not np.all(np.isfinite(w)) or np.any(w < 0) or w.sum() <= 0:
-            raise ValueError(f"sampling weights must be >= 0 with a positive sum, got {list(weights)}")
-        for ds in datasets:
-            if len(ds) == 0:
-                raise ValueError(f"dataset {getattr(ds, 'name', ds)!r} is empty")
-        self.datasets = list(datasets)
-        self.probabilities = w / w.sum()
-        self.reference = reference
-        self.image_size = int(image_size)
-        self.augmentation = augmentation
-        self.seed = int(seed)
-
-    def start(self) -> DataOrder:
-        return DataOrder(0, (0,) * len(self.datasets), 0)
-
-    @functools.lru_cache(maxsize=16)
-    def _permutation(self, dataset: int, epoch: int) -> np.ndarray:
-        return np.random.default_rng([self.seed, 2, dataset, epoch]).permutation(len(self.datasets[dataset]))
-
-    def _draw(self, k: int, draws: list[int]) -> tuple[int, int]:
-        d = 0 if len(self.datasets) == 1 else int(
-            np.random.default_rng([self.seed, 1, k]).choice(len(self.datasets), p=self.probabilities))
-        j = draws[d]
-        draws[d] += 1
-        n = len(self.datasets[d])
-        return d, int(self._permutation(d, j // n)[j % n])
-
-    def next_batch(self, order: DataOrder, batch_size: int) -> tuple[HandExample, DataOrder]:
-        """`batch_size` examples from `order` on, and the order after them."""
-        draws, k, skipped = list(order.draws), order.examples, order.skipped
-        examples: list[HandExample] = []
-        while len(examples) < batch_size:
-            if skipped > 1000 and skipped > k // 2:  # mostly unusable data: stop, do not loop forever
-                raise ValueError(f"{skipped} of {k} samples had no visible keypoint; check the datasets")
-            d, i = self._draw(k, draws)
-            example = prepare_hand_example(self.datasets[d][i], np.random.default_rng([self.seed, 3, k]),
-                                           self.reference, image_size=self.image_size,
-                                           augmentation=self.augmentation)
-            k += 1
-            if example is None:
-                skipped += 1
-                continue
-            examples.append(example)
-        return stack_examples(examples), DataOrder(k, tuple(draws), skipped)

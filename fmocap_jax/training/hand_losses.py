@@ -35,10 +35,11 @@ from jaxtyping import Array, Float
 from ..body_model import SmplxModel
 from ..camera import project_hand_weak_perspective
 from ..hand_model import HandModel, hand_joints
-from ..regressor_outputs import _fit_betas, hand_prediction_from_vector
+from ..regressor_outputs import fit_betas, hand_prediction_from_vector
 from ..regressors import HandRegressor, hand_regressor_train_single
+from .masks import masked_mean
 
-__all__ = ["HandExample", "HandLossWeights", "hand_loss", "hand_loss_terms", "masked_mean"]
+__all__ = ["HandExample", "HandLossWeights", "combine_hand_terms", "hand_loss", "hand_loss_terms"]
 
 _NORM_EPS = 1e-6
 
@@ -73,11 +74,6 @@ def _safe_norm(x: Float[Array, "... D"]) -> Float[Array, "..."]:
     return jnp.sqrt(jnp.sum(x * x, axis=-1) + _NORM_EPS**2) - _NORM_EPS
 
 
-def masked_mean(values: Float[Array, "B"], mask: Float[Array, "B"]) -> Float[Array, ""]:
-    """`sum(mask * values) / max(sum(mask), 1)`."""
-    return jnp.sum(mask * values) / jnp.maximum(jnp.sum(mask), 1.0)
-
-
 def hand_loss_terms(
     model: SmplxModel, hand: HandModel, vector: Float[Array, "61"], example: HandExample,
     *, use_shape: bool = True,
@@ -97,7 +93,7 @@ def hand_loss_terms(
     """
     prediction = hand_prediction_from_vector(vector)
     betas = prediction.params.betas if use_shape else jnp.zeros_like(prediction.params.betas)
-    params = prediction.params._replace(betas=_fit_betas(betas, model.num_betas))
+    params = prediction.params._replace(betas=fit_betas(betas, model.num_betas))
     joints = hand_joints(model, hand, params)  # (21, 3), relative to index1, crop camera frame
 
     pose_err = jnp.mean(jnp.sum((prediction.params.hand_pose - example.hand_pose) ** 2, axis=-1))

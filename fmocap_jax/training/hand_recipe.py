@@ -1,27 +1,17 @@
 """The hand module's training recipe as a resumable run (paper section 4.1; issue 6, sections 1 and 5).
 
 `HandTrainConfig` is one experiment (datasets and their sampling weights, augmentation switches,
-shape on/off, resolution, optimiser, schedule); `train_hand(config, run_dir)` runs it:
-
-    run_dir/config.json        the configuration (a resume must match it: `config_fingerprint`)
-    run_dir/checkpoint.npz     the latest `TrainState` + data order, replaced atomically
-    run_dir/train_log.jsonl    a record every `log_every` steps (loss, terms, grad norm, step/s)
-    run_dir/eval.csv           a row per evaluation (step, dataset, AUCs, EPEs)
-    run_dir/results.json       the final evaluation and the run's summary
-    run_dir/hand_regressor.npz the trained network (`regressors.save_regressor`; loads in the pipeline)
-
-Interrupting (Ctrl-C / SIGTERM) saves a checkpoint at the current step; running the same command
-again continues from it and reaches the parameters an uninterrupted run reaches (tested).
+shape on/off, resolution, optimiser, schedule); `train_hand(config, run_dir, ...)` runs it with
+`runner.run_training` (the folder's files, resuming, interruption: see there) and adds
+`run_dir/hand_regressor.npz`, the trained network (`regressors.save_regressor`; the pipeline loads it).
+`evaluate_hand_network` is the held-out evaluation, used during training and by `eval_hand.py`.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import signal
-import sys
-import time
+import functools
 from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -29,26 +19,25 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..atomic_files import atomic_write_json
 from ..body_model import SmplxModel
-from ..errors import TrainingStateError
+from ..camera import project_hand_weak_perspective
 from ..evaluation import hand_benchmark_2d, hand_benchmark_3d
 from ..hand_model import HandModel, hand_joints, make_hand_model
-from ..preprocess import hand_crop_box
-from ..regressor_outputs import _fit_betas, hand_prediction_from_vector
+from ..regressor_outputs import fit_betas, hand_prediction_from_vector
 from ..regressors import HandRegressor, hand_regressor, init_hand_regressor, save_regressor
 from .augment import TABLE4_AUGMENTATIONS
-from .checkpoints import config_fingerprint, load_checkpoint, save_checkpoint
-from .hand_examples import DataOrder, HandReference, MixedHandStream, _keypoint_box
+from .checkpoints import config_fingerprint
+from .hand_examples import HandReference, prepare_hand_example, square_crop, stack_examples
 from .hand_losses import HandLossWeights, hand_loss
 from .hand_preprocess import mirror_sample_to_right, reference_knuckle_length
-from .loop import OptimizerConfig, init_train_state, make_mesh, make_optimizer, make_train_step, replicate, shard_batch
-from .run_log import CsvLog, JsonlLog, ProgressBar
+from .loop import OptimizerConfig
+from .runner import Schedule, run_training
 from .samples import HandDataset, HandSample
+from .streams import MixedStream
 
 __all__ = ["HandTrainConfig", "evaluate_hand_network", "hand_reference", "predict_hand_samples", "train_hand"]
 
-EVAL_FIELDS = ["step", "dataset", "samples", "auc_20_50_linspace", "auc_20_50_hand3d_slice", "auc_0_50",
+EVAL_FIELDS = ["dataset", "samples", "auc_20_50_linspace", "auc_20_50_hand3d_slice", "auc_0_50",
                "epe_mean_mm", "auc_2d_0_30", "epe_mean_px"]
 
 
@@ -79,6 +68,8 @@ class HandTrainConfig:
     """Evaluate on at most this many samples per set (None: all)."""
     synthetic_samples: int = 4096
     """Size of the synthetic training set when "synthetic" is among the datasets."""
+    synthetic_options: tuple[tuple[str, Any], ...] = ()
+    """`datasets.SyntheticHandConfig` fields for the synthetic sets (training and held-out alike)."""
 
     def __post_init__(self):
         if self.augmentation not in TABLE4_AUGMENTATIONS:
@@ -91,6 +82,7 @@ class HandTrainConfig:
         d["datasets"] = [list(x) for x in self.datasets]
         d["eval_datasets"] = list(self.eval_datasets)
         d["weights"] = self.weights._asdict()
+        d["synthetic_options"] = [list(x) for x in self.synthetic_options]
         return d
 
     @classmethod
@@ -99,6 +91,8 @@ class HandTrainConfig:
         d["datasets"] = tuple((str(n), float(w)) for n, w in d["datasets"])
         d["eval_datasets"] = tuple(d.get("eval_datasets", ()))
         d["weights"] = HandLossWeights(**d["weights"])
+        d["synthetic_options"] = tuple((str(k), tuple(v) if isinstance(v, list) else v)
+                                       for k, v in d.get("synthetic_options", ()))
         return cls(**d)
 
     def training_fingerprint(self) -> str:
@@ -118,24 +112,6 @@ def hand_reference(model: SmplxModel, hand: HandModel) -> HandReference:
 # --------------------------------------------------------------------------------------------------
 # Prediction and evaluation on loader samples (no augmentation)
 # --------------------------------------------------------------------------------------------------
-
-
-def _eval_crop(sample: HandSample, image_size: int):
-    """The detector-style crop of a right (mirrored) sample: (crop uint8, x0, y0, side) or None."""
-    visible = np.asarray(sample.visible, bool)
-    if not visible.any():
-        return None
-    x0, y0, x1, y1 = hand_crop_box(sample.image.shape, _keypoint_box(np.asarray(sample.keypoints_2d)[visible]))
-    if x1 <= x0 or y1 <= y0:
-        return None
-    import cv2
-
-    side = max(x1 - x0, y1 - y0)
-    square = np.zeros((side, side, 3), np.uint8)
-    square[: y1 - y0, : x1 - x0] = sample.image[y0:y1, x0:x1]
-    crop = cv2.resize(square, (image_size, image_size),
-                      interpolation=cv2.INTER_AREA if side > image_size else cv2.INTER_LINEAR)
-    return crop, x0, y0, side
 
 
 def predict_hand_samples(
@@ -160,19 +136,19 @@ def predict_hand_samples(
     crops, where = [], []
     for i, sample in enumerate(samples):
         right = mirror_sample_to_right(sample)
-        c = _eval_crop(right, image_size)
+        visible = np.asarray(right.visible, bool)
+        c = square_crop(right.image, np.asarray(right.keypoints_2d)[visible], image_size) if visible.any() else None
         if c is None:
             continue
         crops.append(((c[0].astype(np.float32) / 255.0 - 0.5) / 0.5))
         where.append((i, c[1], c[2], c[3], sample.side == "left", sample.image.shape[1]))
-    joints_fn = jax.jit(jax.vmap(lambda v: _predicted_joints(model, hand, v, image_size)))
     for start in range(0, len(crops), batch_size):
         chunk = np.stack(crops[start:start + batch_size])
         count = len(chunk)
         if count < batch_size and len(crops) > batch_size:  # one compiled shape for every chunk
             chunk = np.concatenate([chunk, np.zeros((batch_size - count, *chunk.shape[1:]), chunk.dtype)])
         vectors = hand_regressor(net, jnp.asarray(chunk))
-        rel, uv = (np.asarray(a, np.float64)[:count] for a in joints_fn(vectors))
+        rel, uv = (np.asarray(a, np.float64)[:count] for a in _predicted_joints(model, hand, vectors, image_size))
         for (i, x0, y0, side, is_left, width), r, u in zip(where[start:start + batch_size], rel, uv):
             xy = u * (side / image_size) + np.array([x0, y0])
             if is_left:
@@ -182,11 +158,12 @@ def predict_hand_samples(
     return j3, j2, ok
 
 
+@functools.partial(jax.jit, static_argnums=3)
+@functools.partial(jax.vmap, in_axes=(None, None, 0, None))
 def _predicted_joints(model, hand, vector, image_size):
-    from ..camera import project_hand_weak_perspective
-
+    """Wrist-relative joints (the model frame is the crop's camera frame) and their crop pixels."""
     pred = hand_prediction_from_vector(vector)
-    params = pred.params._replace(betas=_fit_betas(pred.params.betas, model.num_betas))
+    params = pred.params._replace(betas=fit_betas(pred.params.betas, model.num_betas))
     joints = hand_joints(model, hand, params)
     return joints - joints[:1], project_hand_weak_perspective(joints, pred.camera, crop_size=image_size)
 
@@ -218,151 +195,53 @@ def evaluate_hand_network(
 # --------------------------------------------------------------------------------------------------
 
 
-class _Interrupt:
-    """SIGINT / SIGTERM set a flag; the loop saves a checkpoint and stops after the current step."""
-
-    def __init__(self):
-        self.requested = False
-        self._old = {}
-
-    def __enter__(self):
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            try:
-                self._old[sig] = signal.signal(sig, self._handle)
-            except ValueError:  # not the main thread
-                pass
-        return self
-
-    def _handle(self, signum, frame):
-        self.requested = True
-
-    def __exit__(self, *exc):
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-
-
 def train_hand(
     config: HandTrainConfig, run_dir: str | Path, model: SmplxModel, datasets: Sequence[HandDataset],
     eval_sets: dict[str, Sequence[HandSample]] | None = None, *, num_devices: int | None = None,
     stop_after: int | None = None, progress: bool = True, key: jax.Array | None = None,
 ) -> dict[str, Any]:
-    """Run (or resume) one hand-module training experiment.
+    """Run (or resume) one hand-module training experiment (`runner.run_training`).
 
     Args:
         config: the experiment.
-        run_dir: its folder (created; an existing checkpoint there is resumed, if the configuration matches).
-        model: the body model (the hand model is its right hand).
+        run_dir: its folder (an existing checkpoint there is resumed if the configuration matches).
+        model: the body model (the network's hand is its right hand).
         datasets: the training datasets, in `config.datasets` order.
         eval_sets: held-out samples by name (evaluated at step 0, every `eval_every` and at the end).
-        num_devices: data-parallel devices (a `"data"` mesh); None: the default device, no mesh.
-        stop_after: stop (with a checkpoint) after this many steps in this call, as an interruption
-            would (for tests); None: run to `config.steps`.
+        num_devices: data-parallel devices; None: the default device, no mesh.
+        stop_after: stop (with a checkpoint) after this many steps in this call (tests).
         progress: draw the progress bar on stderr.
         key: the network's initialisation key (default `PRNGKey(config.seed)`).
 
     Returns:
-        The summary (also `results.json`): steps, first/last loss, the evaluations, timing.
-
-    Raises:
-        TrainingStateError: the run folder holds a checkpoint of another configuration, or a corrupt one.
+        The summary (`results.json`) with `"name"`; the trained network is `run_dir/hand_regressor.npz`.
     """
-    run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
     hand = make_hand_model(model, "right")
     reference = hand_reference(model, hand)
-    stream = MixedHandStream(datasets, [w for _, w in config.datasets], reference, image_size=config.image_size,
-                             augmentation=TABLE4_AUGMENTATIONS[config.augmentation], seed=config.seed)
+    prepare = functools.partial(_prepare, reference=reference, image_size=config.image_size,
+                                augmentation=TABLE4_AUGMENTATIONS[config.augmentation])
+    stream = MixedStream(datasets, [w for _, w in config.datasets], prepare, stack_examples, seed=config.seed)
     eval_sets = dict(eval_sets or {})
-    fingerprint = config.training_fingerprint()
-    atomic_write_json(run_dir / "config.json", {**config.to_json(), "fingerprint": fingerprint})
-
-    net = init_hand_regressor(jax.random.PRNGKey(config.seed) if key is None else key)
-    opt_config = OptimizerConfig(learning_rate=config.learning_rate, clip_norm=config.clip_norm)
-    optimizer = make_optimizer(net, opt_config)
-    state = init_train_state(net, optimizer)
-    order = stream.start()
-    ckpt = run_dir / "checkpoint.npz"
-    log, evals = JsonlLog(run_dir / "train_log.jsonl"), CsvLog(run_dir / "eval.csv", EVAL_FIELDS)
-    history: dict[str, Any] = {"loss_first": None, "evals": []}
-    if ckpt.exists():
-        state, meta = load_checkpoint(ckpt, state, fingerprint=fingerprint)
-        order = DataOrder.from_json(meta["data_order"])
-        history = meta["extra"].get("history", history)
-        log.truncate_after(int(state.step))
-        evals.truncate_after(int(state.step))
-    elif log.path.exists() or evals.path.exists():
-        raise TrainingStateError(f"{run_dir}: holds logs of a run but no checkpoint.npz; use a new folder")
-
-    mesh = None if num_devices is None else make_mesh(num_devices)
-    if mesh is not None and config.batch_size % mesh.devices.size:
-        raise ValueError(f"batch_size {config.batch_size} is not a multiple of {mesh.devices.size} devices")
-    state = replicate(jax.tree.map(jnp.asarray, state), mesh)
 
     def loss_fn(params, batch):
         return hand_loss(params, model, hand, batch, config.weights, use_shape=config.use_shape)
 
-    step_fn = make_train_step(loss_fn, optimizer, opt_config, mesh)
+    def evaluate(params) -> list[dict]:
+        return [{"dataset": name, **evaluate_hand_network(params, model, hand, samples, image_size=config.image_size)}
+                for name, samples in eval_sets.items()]
 
-    def evaluate(step: int, params) -> None:
-        for name, samples in eval_sets.items():
-            result = evaluate_hand_network(params, model, hand, samples, image_size=config.image_size)
-            row = {"step": step, "dataset": name, **result}
-            evals.append(row)
-            history["evals"].append({k: row.get(k) for k in EVAL_FIELDS})
+    net = init_hand_regressor(jax.random.PRNGKey(config.seed) if key is None else key)
+    summary = run_training(
+        run_dir, config_json=config.to_json(), fingerprint=config.training_fingerprint(), params=net,
+        optimizer_config=OptimizerConfig(learning_rate=config.learning_rate, clip_norm=config.clip_norm),
+        loss_fn=loss_fn, stream=stream,
+        schedule=Schedule(config.steps, config.batch_size, config.log_every, config.eval_every,
+                          config.checkpoint_every),
+        evaluate=evaluate if eval_sets else None, eval_fields=EVAL_FIELDS,
+        finish=lambda folder, params: save_regressor(folder / "hand_regressor.npz", params),
+        num_devices=num_devices, stop_after=stop_after, progress=progress)
+    return {"name": config.name, **summary}
 
-    start = int(state.step)
-    if start == 0:
-        evaluate(0, state.params)
-    bar = ProgressBar(config.steps, start, enabled=progress)
-    end = config.steps if stop_after is None else min(config.steps, start + stop_after)
-    t_start, timed_from = time.perf_counter(), None
-    pool = ThreadPoolExecutor(1)
-    pending = pool.submit(stream.next_batch, order, config.batch_size) if start < end else None
-    metrics = None
-    with _Interrupt() as interrupt:
-        step = start
-        while step < end:
-            batch, order = pending.result()
-            if step + 1 < end:
-                pending = pool.submit(stream.next_batch, order, config.batch_size)
-            state, metrics = step_fn(state, shard_batch(batch, mesh))
-            step += 1
-            if timed_from is None:
-                jax.block_until_ready(metrics["loss"])
-                timed_from = (time.perf_counter(), step)
-            loss = float(metrics["loss"])
-            if not np.isfinite(loss):
-                save_checkpoint(run_dir / "checkpoint_nonfinite.npz", state, fingerprint=fingerprint,
-                                data_order=order.to_json())
-                raise FloatingPointError(f"step {step}: the loss is {loss}; state saved to checkpoint_nonfinite.npz")
-            if history["loss_first"] is None:
-                history["loss_first"] = loss
-            history["loss_last"] = loss
-            if step % config.log_every == 0 or step == end:
-                log.append({"step": step, **{k: float(v) for k, v in metrics.items()},
-                            "steps_per_s": bar.rate(step), "skipped": order.skipped})
-            bar.update(step, loss)
-            if step % config.eval_every == 0 and step < config.steps:
-                evaluate(step, state.params)
-            if step % config.checkpoint_every == 0 or step == end or interrupt.requested:
-                save_checkpoint(ckpt, state, fingerprint=fingerprint, data_order=order.to_json(),
-                                extra={"history": history})
-            if interrupt.requested:
-                print(f"fmocap_jax: interrupted at step {step}; checkpoint saved, run again to resume",
-                      file=sys.stderr)
-                break
-    pool.shutdown(wait=False, cancel_futures=True)
-    step = int(state.step)
-    if step >= config.steps:
-        if not history["evals"] or history["evals"][-1]["step"] != step:
-            evaluate(step, state.params)
-        save_regressor(run_dir / "hand_regressor.npz", jax.device_get(state.params))
-    steady = None
-    if timed_from is not None and step > timed_from[1]:
-        steady = (step - timed_from[1]) / (time.perf_counter() - timed_from[0])
-    summary = {"name": config.name, "steps": step, "finished": step >= config.steps,
-               "loss_first": history["loss_first"], "loss_last": history.get("loss_last"),
-               "evals": history["evals"], "steps_per_s": steady,
-               "wall_s": time.perf_counter() - t_start, "devices": 1 if mesh is None else mesh.devices.size}
-    atomic_write_json(run_dir / "results.json", summary)
-    return summary
+
+def _prepare(sample, rng, **kw):
+    return prepare_hand_example(sample, rng, **kw)
