@@ -137,25 +137,49 @@ _TWO_DEVICES = textwrap.dedent("""
                                     "--no-progress", "--model", {model!r}, "--out", {tmp!r} + f"/d{{n}}"])
         assert code == 0, code
         lines[n] = json.loads(out.getvalue().strip().splitlines()[-1])  # the contract: JSON on the last line
+    # a real Ctrl-C: SIGINT arrives during the first step; the run saves at step 1 and exits 130, the
+    # same command resumes and finishes; its parameters must be the uninterrupted run's, bit for bit
+    import os, signal
+    from fmocap_jax.training import runner
+    make_step = runner.make_train_step
+    def interrupting(*args, **kwargs):
+        step = make_step(*args, **kwargs)
+        def first(state, batch):
+            os.kill(os.getpid(), signal.SIGINT)
+            runner.make_train_step = make_step
+            return step(state, batch)
+        return first
+    runner.make_train_step = interrupting
+    argv = ["--preset", "smoke", "--steps", "2", "--devices", "1", "--json", "--no-progress",
+            "--model", {model!r}, "--out", {tmp!r} + "/d1i"]
+    with contextlib.redirect_stdout(io.StringIO()):
+        first_code = train_hand.main(argv)
+        second_code = train_hand.main(argv)
+    c = np.load({tmp!r} + "/d1i/checkpoint.npz")
     a = np.load({tmp!r} + "/d1/checkpoint.npz"); b = np.load({tmp!r} + "/d2/checkpoint.npz")
+    resumed_equal = all(np.array_equal(a[k], c[k]) for k in a.files if k != "__metadata__")
     # Adam moves a weight by about lr a step whatever the gradient's size, so a near-zero gradient whose
     # sign rounds differently moves it by up to 2 lr a step: that much is allowed on top of 1e-3 relative.
     lr, steps = 3e-4, 2
     excess = [float(max(np.max(np.abs(a[k] - b[k])) - 2 * lr * steps, 0.0) / (np.max(np.abs(a[k])) + 1e-12))
               for k in a.files if k != "__metadata__" and a[k].size]
     logs = [[json.loads(line) for line in open({tmp!r} + f"/d{{n}}/train_log.jsonl")] for n in (1, 2)]
-    print(json.dumps({{"runs": lines, "max_excess": max(excess),
+    print(json.dumps({{"runs": lines, "max_excess": max(excess), "codes": [first_code, second_code],
+                       "resumed_equal": resumed_equal,
                        "losses": [[r["loss"] for r in log] for log in logs],
                        "grad_norms": [[r["grad_norm"] for r in log] for log in logs]}}))
 """)
 
 
 def test_smoke_cli_two_devices_equal_one(embedded_model_path, tmp_path):
-    """`train_hand.py --preset smoke --json --devices N`: the last line is the JSON contract, and the
-    data-parallel run on 2 (CPU) devices gives the 1-device result."""
+    """`train_hand.py --preset smoke --json --devices N`: the last line is the JSON contract; the
+    data-parallel run on 2 (CPU) devices gives the 1-device result; a run stopped by SIGINT resumes to
+    the uninterrupted parameters."""
     code = _TWO_DEVICES.format(experiments=str(ROOT / "experiments"), model=str(embedded_model_path),
                                tmp=str(tmp_path))
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_ENABLE_X64": "0"}
+    # the persistent compilation cache lets the interrupted run's two calls reuse the first run's programs
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=2", "JAX_ENABLE_X64": "0",
+           "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "jax_cache"), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "1"}
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=900,
                           cwd=str(ROOT))
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -171,3 +195,6 @@ def test_smoke_cli_two_devices_equal_one(embedded_model_path, tmp_path):
     # the same program with its reductions split over two devices: float32 rounding only
     np.testing.assert_allclose(*result["grad_norms"], rtol=1e-4)
     assert result["max_excess"] < 1e-3
+    # interrupted by SIGINT after step 1 (exit 130, checkpoint saved), resumed: the uninterrupted result
+    assert result["codes"] == [130, 0]
+    assert result["resumed_equal"]
