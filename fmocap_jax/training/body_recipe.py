@@ -28,9 +28,7 @@ from ..evaluation import pa_mpjpe
 from ..regressors import body_regressor, init_body_regressor, load_frankmocap_body, save_regressor
 from .body_losses import (BodyLossWeights, BodySample, body_keypoints_3d, body_loss, body_training_batch,
                           normalised_body_projection)
-from .checkpoints import config_fingerprint
-from .loop import OptimizerConfig
-from .runner import Schedule, run_training
+from .runner import RunConfig, run_training
 from .streams import MixedStream
 
 __all__ = ["BODY_EVAL_FIELDS", "BodyTrainConfig", "evaluate_body_network", "train_body"]
@@ -40,42 +38,18 @@ _RHIP, _LHIP = 9, 12  # BODY_25
 
 
 @dataclasses.dataclass(frozen=True)
-class BodyTrainConfig:
-    """One body fine-tuning run."""
+class BodyTrainConfig(RunConfig):
+    """One body fine-tuning run (`runner.RunConfig` plus the body's settings). `datasets`:
+    `"synthetic"` or `"eft:<fits.json>:<image folder>"` (paths relative to the data root);
+    `eval_datasets`: `"synthetic:val"`."""
 
-    name: str
-    datasets: tuple[tuple[str, float], ...]
-    """`(dataset, sampling weight)`: `"synthetic"` or `"eft:<fits.json>:<image folder>"` (paths
-    relative to the data root)."""
-    eval_datasets: tuple[str, ...] = ()
-    """Held-out sets: `"synthetic:val"`."""
     init_from: str | None = None
     """The starting network (a SPIN / FrankMocap body checkpoint or our `.npz`); None: fresh."""
-    image_size: int = 224
-    batch_size: int = 64
     steps: int = 50_000
     learning_rate: float = 5e-5
-    clip_norm: float | None = None
+    """The paper's fine-tuning rate."""
+    eval_samples: int | None = 256
     weights: BodyLossWeights = BodyLossWeights()
-    seed: int = 0
-    log_every: int = 10
-    eval_every: int = 1000
-    checkpoint_every: int = 500
-    eval_samples: int = 256
-    synthetic_samples: int = 4096
-
-    def to_json(self) -> dict:
-        d = dataclasses.asdict(self)
-        d["datasets"] = [list(x) for x in self.datasets]
-        d["eval_datasets"] = list(self.eval_datasets)
-        d["weights"] = self.weights._asdict()
-        return d
-
-    def training_fingerprint(self) -> str:
-        d = self.to_json()
-        for k in ("name", "log_every", "eval_every", "eval_samples", "eval_datasets", "checkpoint_every"):
-            d.pop(k)
-        return config_fingerprint(d)
 
 
 @jax.jit
@@ -152,10 +126,9 @@ def train_body(config: BodyTrainConfig, run_dir: str | Path, model: SmplxModel, 
 
     summary = run_training(
         run_dir, config_json=config.to_json(), fingerprint=config.training_fingerprint(), params=net,
-        optimizer_config=OptimizerConfig(learning_rate=config.learning_rate, clip_norm=config.clip_norm),
+        optimizer_config=config.optimizer_config(),
         loss_fn=lambda params, batch: body_loss(model, params, batch, config.weights), stream=stream,
-        schedule=Schedule(config.steps, config.batch_size, config.log_every, config.eval_every,
-                          config.checkpoint_every),
+        schedule=config.schedule(),
         evaluate=evaluate if eval_sets else None, eval_fields=BODY_EVAL_FIELDS,
         finish=lambda folder, params: save_regressor(folder / "body_regressor.npz", params),
         num_devices=num_devices, stop_after=stop_after, progress=progress)

@@ -26,48 +26,28 @@ from ..hand_model import HandModel, hand_joints, make_hand_model
 from ..regressor_outputs import fit_betas, hand_prediction_from_vector
 from ..regressors import HandRegressor, hand_regressor, init_hand_regressor, save_regressor
 from .augment import TABLE4_AUGMENTATIONS
-from .checkpoints import config_fingerprint
 from .hand_examples import HandReference, prepare_hand_example, square_crop, stack_examples
 from .hand_losses import HandLossWeights, hand_loss
 from .hand_preprocess import mirror_sample_to_right, reference_knuckle_length
-from .loop import OptimizerConfig
-from .runner import Schedule, run_training
+from .runner import RunConfig, run_training
 from .samples import HandDataset, HandSample
 from .streams import MixedStream
 
 __all__ = ["HandTrainConfig", "evaluate_hand_network", "hand_reference", "predict_hand_samples", "train_hand"]
 
-EVAL_FIELDS = ["dataset", "samples", "auc_20_50_linspace", "auc_20_50_hand3d_slice", "auc_0_50",
+EVAL_FIELDS = ["dataset", "samples", "alignment", "auc_20_50_linspace", "auc_20_50_hand3d_slice", "auc_0_50",
                "epe_mean_mm", "auc_2d_0_30", "epe_mean_px"]
 
 
 @dataclasses.dataclass(frozen=True)
-class HandTrainConfig:
-    """One hand-module training experiment."""
+class HandTrainConfig(RunConfig):
+    """One hand-module training experiment (`runner.RunConfig` plus the hand's switches)."""
 
-    name: str
-    datasets: tuple[tuple[str, float], ...]
-    """`(dataset name, sampling weight)`; names as `datasets.open_hand_dataset` knows them."""
-    eval_datasets: tuple[str, ...] = ()
-    """Held-out sets evaluated during and after training."""
     augmentation: str = "full"
     """A row of table 4 (`augment.TABLE4_AUGMENTATIONS`)."""
     use_shape: bool = True
     """False: table 2's "no-shape-params" (betas fixed to zero)."""
-    image_size: int = 224
-    batch_size: int = 64
-    steps: int = 100_000
-    learning_rate: float = 1e-4
-    clip_norm: float | None = None
     weights: HandLossWeights = HandLossWeights()
-    seed: int = 0
-    log_every: int = 10
-    eval_every: int = 1000
-    checkpoint_every: int = 500
-    eval_samples: int | None = None
-    """Evaluate on at most this many samples per set (None: all)."""
-    synthetic_samples: int = 4096
-    """Size of the synthetic training set when "synthetic" is among the datasets."""
     synthetic_options: tuple[tuple[str, Any], ...] = ()
     """`datasets.SyntheticHandConfig` fields for the synthetic sets (training and held-out alike)."""
 
@@ -76,31 +56,6 @@ class HandTrainConfig:
             raise ValueError(f"augmentation must be one of {sorted(TABLE4_AUGMENTATIONS)}, got {self.augmentation!r}")
         if self.batch_size < 2 or self.image_size < 32 or self.steps < 1:
             raise ValueError("batch_size >= 2 (batch norm), image_size >= 32 and steps >= 1 are required")
-
-    def to_json(self) -> dict:
-        d = dataclasses.asdict(self)
-        d["datasets"] = [list(x) for x in self.datasets]
-        d["eval_datasets"] = list(self.eval_datasets)
-        d["weights"] = self.weights._asdict()
-        d["synthetic_options"] = [list(x) for x in self.synthetic_options]
-        return d
-
-    @classmethod
-    def from_json(cls, d: dict) -> HandTrainConfig:
-        d = dict(d)
-        d["datasets"] = tuple((str(n), float(w)) for n, w in d["datasets"])
-        d["eval_datasets"] = tuple(d.get("eval_datasets", ()))
-        d["weights"] = HandLossWeights(**d["weights"])
-        d["synthetic_options"] = tuple((str(k), tuple(v) if isinstance(v, list) else v)
-                                       for k, v in d.get("synthetic_options", ()))
-        return cls(**d)
-
-    def training_fingerprint(self) -> str:
-        """What a resume must match: everything that changes the trained parameters."""
-        d = self.to_json()
-        for k in ("name", "log_every", "eval_every", "eval_samples", "eval_datasets", "checkpoint_every"):
-            d.pop(k)
-        return config_fingerprint(d)
 
 
 def hand_reference(model: SmplxModel, hand: HandModel) -> HandReference:
@@ -233,10 +188,8 @@ def train_hand(
     net = init_hand_regressor(jax.random.PRNGKey(config.seed) if key is None else key)
     summary = run_training(
         run_dir, config_json=config.to_json(), fingerprint=config.training_fingerprint(), params=net,
-        optimizer_config=OptimizerConfig(learning_rate=config.learning_rate, clip_norm=config.clip_norm),
-        loss_fn=loss_fn, stream=stream,
-        schedule=Schedule(config.steps, config.batch_size, config.log_every, config.eval_every,
-                          config.checkpoint_every),
+        optimizer_config=config.optimizer_config(), loss_fn=loss_fn, stream=stream,
+        schedule=config.schedule(),
         evaluate=evaluate if eval_sets else None, eval_fields=EVAL_FIELDS,
         finish=lambda folder, params: save_regressor(folder / "hand_regressor.npz", params),
         num_devices=num_devices, stop_after=stop_after, progress=progress)

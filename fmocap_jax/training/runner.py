@@ -31,12 +31,12 @@ import numpy as np
 
 from ..atomic_files import atomic_write_json
 from ..errors import TrainingStateError
-from .checkpoints import load_checkpoint, save_checkpoint
+from .checkpoints import config_fingerprint, load_checkpoint, save_checkpoint
 from .loop import OptimizerConfig, init_train_state, make_mesh, make_optimizer, make_train_step, replicate, shard_batch
 from .run_log import CsvLog, JsonlLog, ProgressBar
 from .streams import DataOrder, MixedStream
 
-__all__ = ["Schedule", "run_training"]
+__all__ = ["RunConfig", "Schedule", "run_training"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -48,6 +48,57 @@ class Schedule:
     log_every: int = 10
     eval_every: int = 1000
     checkpoint_every: int = 500
+
+
+def _jsonable(value):
+    if hasattr(value, "_asdict"):  # NamedTuples (loss weights): by field name
+        return {k: _jsonable(v) for k, v in value._asdict().items()}
+    if isinstance(value, (tuple, list)):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    """What every training run has (the hand and body recipes' configurations extend it)."""
+
+    name: str
+    datasets: tuple[tuple[str, float], ...]
+    """`(dataset name, sampling weight)` pairs."""
+    eval_datasets: tuple[str, ...] = ()
+    """Held-out sets, `"name:split"`, evaluated at step 0, every `eval_every` steps and at the end."""
+    image_size: int = 224
+    batch_size: int = 64
+    steps: int = 100_000
+    learning_rate: float = 1e-4
+    clip_norm: float | None = None
+    """Global-norm gradient clipping; None: off."""
+    seed: int = 0
+    """Network initialisation and data order."""
+    log_every: int = 10
+    eval_every: int = 1000
+    checkpoint_every: int = 500
+    eval_samples: int | None = None
+    """Evaluate on at most this many samples per set (None: all)."""
+    synthetic_samples: int = 4096
+    """Size of a synthetic training set."""
+
+    def to_json(self) -> dict:
+        """Every field, JSON-able (tuples as lists, loss weights as dicts)."""
+        return {f.name: _jsonable(getattr(self, f.name)) for f in dataclasses.fields(self)}
+
+    def training_fingerprint(self) -> str:
+        """What a resume must match: every field that changes the trained parameters."""
+        d = self.to_json()
+        for k in ("name", "log_every", "eval_every", "eval_samples", "eval_datasets", "checkpoint_every"):
+            d.pop(k)
+        return config_fingerprint(d)
+
+    def schedule(self) -> Schedule:
+        return Schedule(self.steps, self.batch_size, self.log_every, self.eval_every, self.checkpoint_every)
+
+    def optimizer_config(self) -> OptimizerConfig:
+        return OptimizerConfig(learning_rate=self.learning_rate, clip_norm=self.clip_norm)
 
 
 class _Interrupt:

@@ -21,6 +21,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+import numpy as np
+
 from ...errors import DatasetError
 from .freihand import FreiHand
 from .ho3d import Ho3d
@@ -50,6 +52,9 @@ __all__ = [
 
 DATASET_FOLDERS = {"freihand": "FreiHAND", "ho3d": "HO3D", "stb": "STB", "rhd": "RHD_published_v2",
                    "mtc": "MTC", "mpii_nzsl": "hand_labels"}
+MANO_HANDS_MEAN_FILE = "mano_right_hands_mean.npy"
+"""Under the data root, optional: MANO's right `hands_mean` (45,), taken by the user from the licensed
+`MANO_RIGHT.pkl`. FreiHAND's MANO poses are relative to it; without it FreiHAND gives no pose labels."""
 SPLIT_SEED = 0
 """The seed of the FreiHAND and HO-3D 80/20 splits (fixed: every experiment uses the same split)."""
 SYNTHETIC_VAL_SEED_OFFSET = 1000
@@ -79,9 +84,11 @@ def _split(name: str, split: str, data_root, *, model=None, synthetic_samples: i
         raise DatasetError(f"unknown dataset {name!r}; known: {', '.join(['synthetic', *DATASET_FOLDERS])}")
     root = _root(name, data_root)
     if name == "freihand":
+        mean_file = Path(data_root) / MANO_HANDS_MEAN_FILE
+        mean = _mano_hands_mean(mean_file) if mean_file.exists() else None
         if split == "test":
-            return FreiHand(root, "evaluation")
-        ds = FreiHand(root, "training")
+            return FreiHand(root, "evaluation", mano_hands_mean=mean)
+        ds = FreiHand(root, "training", mano_hands_mean=mean)
         train, val = split_by_group(ds.annotation_ids, 0.2, SPLIT_SEED)
         return Subset(ds, train if split == "train" else val)
     if name == "ho3d":
@@ -95,6 +102,16 @@ def _split(name: str, split: str, data_root, *, model=None, synthetic_samples: i
     if name == "mtc":
         return Mtc(root, "training" if split == "train" else "testing")
     return MpiiNzsl(root, "manual_train" if split == "train" else "manual_test")
+
+
+def _mano_hands_mean(path: Path):
+    try:
+        mean = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise DatasetError(f"{path}: not a readable .npy ({exc.__class__.__name__})") from None
+    if mean.size != 45 or not np.all(np.isfinite(mean)):
+        raise DatasetError(f"{path}: MANO's hands_mean must hold 45 finite numbers, got shape {mean.shape}")
+    return mean.reshape(45).astype(np.float64)
 
 
 _EVAL_SPLITS = {"val", "test", "evaluation", "manual_test", "testing"}

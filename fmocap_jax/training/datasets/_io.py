@@ -11,7 +11,7 @@ import numpy as np
 from ...errors import DatasetError
 from ...safe_pickle import MALFORMED_PICKLE_ERRORS, safe_load_pickle
 
-__all__ = ["read_image_bgr", "read_json", "read_pickle", "require_dir", "require_file"]
+__all__ = ["dataset_index", "read_image_bgr", "read_json", "read_pickle", "require_dir", "require_file"]
 
 
 def require_dir(path: Path, what: str) -> Path:
@@ -54,3 +54,16 @@ def read_pickle(path: Path, encoding: str = "latin1"):
         return safe_load_pickle(path, encoding=encoding)
     except MALFORMED_PICKLE_ERRORS as exc:
         raise DatasetError(f"{path}: corrupt pickle ({exc.__class__.__name__}: {exc})") from None
+
+
+def dataset_index(index, length: int, what: str) -> int:
+    """`index` as a non-negative int below `length` (negative indices count from the end).
+
+    Raises:
+        TypeError: not an integer. IndexError: out of range (one line naming `what`).
+    """
+    if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
+        raise TypeError(f"{what} indices must be integers, got {type(index).__name__}")
+    if not -length <= index < length:
+        raise IndexError(f"{what}: index {index} out of range for {length} samples")
+    return int(index) % length

@@ -183,11 +183,7 @@ class FreiHand:
         return self.image_dir / f"{int(self.image_ids[index]):08d}.jpg"
 
     def __getitem__(self, index: int) -> HandSample:
-        if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
-            raise TypeError(f"FreiHand index must be an integer, got {type(index).__name__}")
-        if not -len(self) <= index < len(self):
-            raise IndexError(f"index {index} out of range for FreiHAND {self.split} with {len(self)} samples")
-        index = int(index) % len(self)
+        index = _io.dataset_index(index, len(self), f"FreiHAND {self.split}")
         annotation = int(self.annotation_ids[index])
         image = _io.read_image_bgr(self.image_path(index))
         keypoints_3d = self._keypoints_3d[annotation]

@@ -232,11 +232,7 @@ class Ho3d:
         raise DatasetError(f"image: no such file {rgb_dir / frame}.jpg or .png")
 
     def __getitem__(self, index: int) -> HandSample:
-        if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
-            raise TypeError(f"Ho3d index must be an integer, got {type(index).__name__}")
-        if not -len(self) <= index < len(self):
-            raise IndexError(f"index {index} out of range for HO-3D {self.split} with {len(self)} samples")
-        index = int(index) % len(self)
+        index = _io.dataset_index(index, len(self), f"HO-3D {self.split}")
         image = _io.read_image_bgr(self.image_path(index))
         keypoints_3d = self._keypoints_3d[index]
         camera_matrix = self._camera_matrices[index]

@@ -25,7 +25,7 @@ import numpy as np
 
 from ...errors import DatasetError
 from ..samples import NUM_HAND_KEYPOINTS, HandSample, check_hand_sample
-from ._io import read_image_bgr, read_json, require_dir
+from ._io import dataset_index, read_image_bgr, read_json, require_dir
 
 __all__ = ["MPII_NZSL_SPLITS", "MpiiNzsl"]
 
@@ -89,9 +89,7 @@ class MpiiNzsl:
 
     def __getitem__(self, index: int) -> HandSample:
         """One hand: its image and the 21 labelled points (OpenPose order, our pixels)."""
-        if not -len(self) <= index < len(self):
-            raise IndexError(f"mpii_nzsl {self.split}: index {index} out of range for {len(self)} samples")
-        index = index % len(self)
+        index = dataset_index(index, len(self), f"mpii_nzsl {self.split}")
         image = read_image_bgr(self.image_path(index))
         height, width = image.shape[:2]
         keypoints_2d = self._keypoints_2d[index]

@@ -57,7 +57,7 @@ import numpy as np
 
 from ...errors import DatasetError
 from ..samples import NUM_HAND_KEYPOINTS, HandSample, check_hand_sample
-from ._io import read_image_bgr, read_pickle, require_dir, require_file
+from ._io import dataset_index, read_image_bgr, read_pickle, require_dir, require_file
 
 __all__ = ["MTC_SPLITS", "Mtc", "MtcView", "PanopticCamera", "project_panoptic", "read_hand_check_file"]
 
@@ -302,9 +302,7 @@ class Mtc:
 
     def __getitem__(self, index: int) -> HandSample:
         """One view: the HD frame and the hand in OpenPose order (metres in that camera's frame, our pixels)."""
-        if not -len(self) <= index < len(self):
-            raise IndexError(f"mtc {self.split}: index {index} out of range for {len(self)} samples")
-        index = index % len(self)
+        index = dataset_index(index, len(self), f"mtc {self.split}")
         view = self.views[index]
         camera_matrix = self._cameras[(view.sequence, view.camera)].K.copy()
         camera_matrix[:2, 2] += self.pixel_offset

@@ -41,7 +41,7 @@ import numpy as np
 from ...errors import DatasetError
 from ...evaluation.metrics import OPENPOSE_MIDDLE_MCP, OPENPOSE_MIDDLE_PIP, OPENPOSE_WRIST, RHD_ORDER
 from ..samples import NUM_HAND_KEYPOINTS, HandSample, check_hand_sample
-from ._io import read_image_bgr, read_pickle, require_dir
+from ._io import dataset_index, read_image_bgr, read_pickle, require_dir
 
 __all__ = ["HAND_SELECTIONS", "RHD_IMAGE_SIZE", "RHD_SPLITS", "RHD_TO_OPENPOSE", "Rhd", "dominant_side_from_mask"]
 
@@ -170,9 +170,7 @@ class Rhd:
 
     def __getitem__(self, index: int) -> HandSample:
         """The sample: RHD's image and one hand, reordered to OpenPose order, metres, our pixels."""
-        if not -len(self) <= index < len(self):
-            raise IndexError(f"rhd {self.split}: index {index} out of range for {len(self)} samples")
-        row, side = self.entries[index]
+        row, side = self.entries[dataset_index(index, len(self), f"rhd {self.split}")]
         image_id = int(self.image_ids[row])
         if side is None:
             side = dominant_side_from_mask(read_image_bgr(self.mask_path(image_id))[..., 0])

@@ -22,6 +22,7 @@ from collections.abc import Hashable, Sequence
 import numpy as np
 
 from ..samples import HandDataset, HandSample
+from ._io import dataset_index
 
 __all__ = ["Subset", "split_by_group", "split_by_sample"]
 
@@ -107,8 +108,4 @@ class Subset:
         return len(self.indices)
 
     def __getitem__(self, index: int) -> HandSample:
-        if not isinstance(index, (int, np.integer)) or isinstance(index, bool):
-            raise TypeError(f"Subset index must be an integer, got {type(index).__name__}")
-        if not -len(self) <= index < len(self):
-            raise IndexError(f"index {index} out of range for a subset of {len(self)} samples")
-        return self.dataset[int(self.indices[index])]
+        return self.dataset[int(self.indices[dataset_index(index, len(self), "subset")])]

@@ -49,7 +49,7 @@ from scipy.spatial.transform import Rotation
 from ...errors import DatasetError
 from ..hand_preprocess import wrist_from_palm
 from ..samples import NUM_HAND_KEYPOINTS, HandSample, check_hand_sample
-from ._io import read_image_bgr, require_dir, require_file
+from ._io import dataset_index, read_image_bgr, require_dir, require_file
 
 __all__ = [
     "BB_BASELINE_MM",
@@ -220,9 +220,7 @@ class Stb:
 
     def __getitem__(self, index: int) -> HandSample:
         """One frame: the image, and the left hand in OpenPose order (metres, colour/left camera frame)."""
-        if not -len(self) <= index < len(self):
-            raise IndexError(f"stb: index {index} out of range for {len(self)} samples")
-        index = index % len(self)
+        index = dataset_index(index, len(self), "stb")
         image = read_image_bgr(self.image_path(index))
         height, width = image.shape[:2]
         keypoints_2d = self._keypoints_2d[index]

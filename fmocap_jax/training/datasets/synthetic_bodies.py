@@ -51,6 +51,7 @@ from ...render import render_mesh
 from ...rotation import axis_angle_to_matrix, matrix_to_axis_angle
 from ...skeleton import JOINT_NAMES
 from ..body_losses import BODY_KEYPOINT_JOINT_IDS, NUM_SUPERVISED_ROTATIONS, BodySample
+from ._io import dataset_index
 
 __all__ = ["MAX_ABS_BETA", "MAX_LEAN", "MAX_IMAGE_SIZE", "MIN_IMAGE_SIZE", "POSE_RANGES", "SyntheticBodies",
            "synthetic_body_sample"]
@@ -230,7 +231,5 @@ class SyntheticBodies:
         return self.num_samples
 
     def __getitem__(self, index: int) -> BodySample:
-        index = int(index)
-        if not 0 <= index < self.num_samples:
-            raise IndexError(f"{self.name}: index {index} out of range 0..{self.num_samples - 1}")
+        index = dataset_index(index, self.num_samples, self.name)
         return synthetic_body_sample(self.model, self.seed, index, self.image_size, **self.options)
