@@ -53,8 +53,11 @@ __all__ = [
     "IMAGENET_STD",
     "body_crop",
     "body_crop_box",
+    "body_network_input",
     "hand_crop",
     "hand_crop_box",
+    "hand_network_input",
+    "hand_square_crop",
     "unflip_left_hand_output",
 ]
 
@@ -110,6 +113,45 @@ def hand_crop_box(
     return x0, y0, x1, y1
 
 
+def hand_network_input(crop_bgr: np.ndarray) -> np.ndarray:
+    """The hand network's input from a uint8 BGR crop: float32 `(x/255 - 0.5)/0.5`."""
+    return (crop_bgr.astype(np.float32) / 255.0 - 0.5) / 0.5
+
+
+def body_network_input(crop_rgb: np.ndarray) -> np.ndarray:
+    """The body network's input from a uint8 RGB crop: float32 `(x/255 - mean)/std` (ImageNet)."""
+    return (crop_rgb.astype(np.float32) / 255.0 - IMAGENET_MEAN) / IMAGENET_STD
+
+
+def hand_square_crop(
+    image: np.ndarray, bbox: Sequence[float], size: int = CROP_SIZE, *, add_margin: bool = True,
+    interpolation: int | None = cv2.INTER_LINEAR,
+) -> tuple[np.ndarray, int, int, int] | None:
+    """The square of `hand_crop_box`, zero-padded at its bottom/right where the image ends, resized.
+
+    Args:
+        image: (H, W, 3) uint8.
+        bbox: `(x0, y0, w, h)` hand box, image pixels.
+        size: the output side S.
+        add_margin: FrankMocap's 30% margin.
+        interpolation: the OpenCV resize (bilinear, as the release); None: area-averaged when the
+            square is larger than `size`, bilinear otherwise.
+
+    Returns:
+        `(crop (S, S, 3) uint8, x0, y0, side)`: crop pixel `u` is image pixel `x0 + u * side / S`;
+        None when the clipped box is empty.
+    """
+    x0, y0, x1, y1 = hand_crop_box(image.shape, bbox, add_margin)
+    if x1 <= x0 or y1 <= y0:
+        return None
+    side = max(x1 - x0, y1 - y0)
+    square = np.zeros((side, side, 3), dtype=np.uint8)
+    square[: y1 - y0, : x1 - x0] = image[y0:y1, x0:x1]
+    if interpolation is None:
+        interpolation = cv2.INTER_AREA if side > size else cv2.INTER_LINEAR
+    return cv2.resize(square, (size, size), interpolation=interpolation), x0, y0, side
+
+
 def hand_crop(
     image_bgr: np.ndarray, bbox: Sequence[float], side: str, add_margin: bool = True
 ) -> tuple[np.ndarray, CropInfo] | None:
@@ -129,20 +171,15 @@ def hand_crop(
     """
     if side not in ("right", "left"):
         raise ValueError(f"side must be 'right' or 'left', got {side!r}")
-    image = _check_image(image_bgr)
-    x0, y0, x1, y1 = hand_crop_box(image.shape, bbox, add_margin)
-    if x1 <= x0 or y1 <= y0:
+    cropped = hand_square_crop(_check_image(image_bgr), bbox, CROP_SIZE, add_margin=add_margin)
+    if cropped is None:
         return None
-    size = max(x1 - x0, y1 - y0)
-    square = np.zeros((size, size, 3), dtype=np.uint8)
-    square[: y1 - y0, : x1 - x0] = image[y0:y1, x0:x1]
-    crop = cv2.resize(square, (CROP_SIZE, CROP_SIZE), interpolation=cv2.INTER_LINEAR)
+    crop, x0, y0, size = cropped
     if side == "left":
         crop = crop[:, ::-1]
-    crop = (crop.astype(np.float32) / 255.0 - 0.5) / 0.5
     info = CropInfo(scale_ratio=np.asarray(CROP_SIZE / size, dtype=np.float64),
                     top_left=np.asarray([x0, y0], dtype=np.float64))
-    return np.ascontiguousarray(crop), info
+    return np.ascontiguousarray(hand_network_input(crop)), info
 
 
 # The mirror of the 61-vector: `camera.mirror_camera` on the camera and `hand_model.mirror_hand_params`
@@ -236,8 +273,7 @@ def body_crop(image_bgr: np.ndarray, bbox: Sequence[float]) -> tuple[np.ndarray,
     canvas = np.zeros((ch, cw, 3), dtype=np.uint8)
     if new_x[1] > new_x[0] and new_y[1] > new_y[0]:
         canvas[new_y[0]:new_y[1], new_x[0]:new_x[1]] = image[old_y[0]:old_y[1], old_x[0]:old_x[1]]
-    crop = cv2.resize(canvas, (CROP_SIZE, CROP_SIZE), interpolation=cv2.INTER_LINEAR)
-    crop = (crop.astype(np.float32) / 255.0 - IMAGENET_MEAN) / IMAGENET_STD
+    crop = body_network_input(cv2.resize(canvas, (CROP_SIZE, CROP_SIZE), interpolation=cv2.INTER_LINEAR))
     info = CropInfo(scale_ratio=np.asarray(CROP_SIZE / ch, dtype=np.float64),
                     top_left=ul.astype(np.float64))
     return np.ascontiguousarray(crop, dtype=np.float32), info

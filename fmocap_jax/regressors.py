@@ -58,7 +58,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import NamedTuple
@@ -69,6 +68,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .atomic_files import atomic_write
 from .errors import CheckpointError
 from .resnet import init_resnet50, resnet50_features, resnet50_params_from_state_dict, resnet50_trunk_train
 from .rotation import matrix_to_rot6d, rot6d_to_matrix
@@ -566,17 +566,14 @@ def save_regressor(path: str | os.PathLike[str], net: HandRegressor | BodyRegres
     if kind == "body":
         meta["unexpected_keys"] = list(net.unexpected_keys)
     arrays[METADATA_KEY] = np.array(json.dumps(meta))
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
+
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as f:
             np.savez(f, **arrays)
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+
+    atomic_write(path, write)
 
 
 def _load_npz(path: Path, kind: str) -> HandRegressor | BodyRegressor:

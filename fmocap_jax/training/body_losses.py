@@ -71,7 +71,7 @@ from jaxtyping import Array, Float
 from .. import skeleton
 from ..body_model import SmplxModel, blend_shapes, pose_correctives, pose_features, rest_joints, rigid_transform, skin
 from ..integration.keypoints import OPENPOSE_BODY25_HANDS
-from ..preprocess import IMAGENET_MEAN, IMAGENET_STD
+from ..preprocess import body_network_input
 from ..regressor_outputs import BodyPrediction, fit_betas
 from ..regressors import BodyRegressor, body_regressor_train_single
 from ..rotation import axis_angle_to_matrix
@@ -92,6 +92,7 @@ __all__ = [
     "body_loss_terms",
     "body_regressor_train_single",
     "body_training_batch",
+    "hip_centred",
     "check_body_sample",
     "combine_body_terms",
     "normalised_body_projection",
@@ -282,9 +283,10 @@ def normalised_body_projection(points: Float[Array, "N 3"], camera: Float[Array,
 # --------------------------------------------------------------------------------------------------
 
 
-def _hip_centred(points: Float[Array, "K 3"]) -> Float[Array, "K 3"]:
-    pelvis = 0.5 * (points[_RIGHT_HIP_KEYPOINT] + points[_LEFT_HIP_KEYPOINT])
-    return points - pelvis[None, :]
+def hip_centred(points: Float[Array, "... K 3"]) -> Float[Array, "... K 3"]:
+    """Keypoints relative to the midpoint of the two hips (SPIN's pelvis); any leading axes, jax or numpy."""
+    pelvis = 0.5 * (points[..., _RIGHT_HIP_KEYPOINT, :] + points[..., _LEFT_HIP_KEYPOINT, :])
+    return points - pelvis[..., None, :]
 
 
 def body_loss_terms(model: SmplxModel, outputs: BodyPrediction, batch: BodyBatch) -> dict[str, Float[Array, ""]]:
@@ -306,7 +308,7 @@ def body_loss_terms(model: SmplxModel, outputs: BodyPrediction, batch: BodyBatch
     uv = normalised_body_projection(joints, camera)
     kp_err = jnp.mean(batch.keypoint_confidence[:, None] * (uv - batch.keypoints_2d) ** 2)
 
-    joints_err = jnp.mean((_hip_centred(joints) - _hip_centred(batch.joints_3d)) ** 2)
+    joints_err = jnp.mean((hip_centred(joints) - hip_centred(batch.joints_3d)) ** 2)
     pose_err = jnp.mean((rotmats[:NUM_SUPERVISED_ROTATIONS] - batch.body_pose) ** 2)
     betas_err = jnp.mean((betas - batch.betas) ** 2)
     camera_reg = jnp.exp(-_CAMERA_REG_RATE * camera[0]) ** 2
@@ -401,8 +403,7 @@ def _normalise_image(image_bgr: np.ndarray, size: int | None) -> np.ndarray:
     if size is not None and image_bgr.shape[0] != size:
         interpolation = cv2.INTER_AREA if size < image_bgr.shape[0] else cv2.INTER_LINEAR
         image_bgr = cv2.resize(image_bgr, (size, size), interpolation=interpolation)
-    rgb = image_bgr[:, :, ::-1].astype(np.float32) / 255.0
-    return (rgb - IMAGENET_MEAN) / IMAGENET_STD
+    return body_network_input(image_bgr[:, :, ::-1])
 
 
 def body_training_batch(

@@ -27,14 +27,13 @@ from ..body_model import SmplxModel
 from ..evaluation import pa_mpjpe
 from ..regressors import body_regressor, init_body_regressor, load_frankmocap_body, save_regressor
 from .body_losses import (BodyLossWeights, BodySample, body_keypoints_3d, body_loss, body_training_batch,
-                          normalised_body_projection)
+                          hip_centred, normalised_body_projection)
 from .runner import RunConfig, run_training
 from .streams import MixedStream
 
 __all__ = ["BODY_EVAL_FIELDS", "BodyTrainConfig", "evaluate_body_network", "train_body"]
 
 BODY_EVAL_FIELDS = ["dataset", "samples", "mpjpe_mm", "pa_mpjpe_mm", "keypoints_2d_px"]
-_RHIP, _LHIP = 9, 12  # BODY_25
 
 
 @dataclasses.dataclass(frozen=True)
@@ -79,8 +78,7 @@ def evaluate_body_network(net, model: SmplxModel, samples: Sequence[BodySample],
     if with_3d:
         gt = np.stack([np.asarray(samples[i].joints_3d, np.float64) for i in with_3d])
         pred = joints[with_3d].astype(np.float64)
-        centre = lambda p: p - 0.5 * (p[:, _RHIP:_RHIP + 1] + p[:, _LHIP:_LHIP + 1])  # noqa: E731
-        out["mpjpe_mm"] = 1000.0 * float(np.mean(np.linalg.norm(centre(pred) - centre(gt), axis=-1)))
+        out["mpjpe_mm"] = 1000.0 * float(np.mean(np.linalg.norm(hip_centred(pred) - hip_centred(gt), axis=-1)))
         out["pa_mpjpe_mm"] = 1000.0 * pa_mpjpe(pred, gt)
     half = image_size / 2.0
     gt2 = np.stack([np.asarray(s.keypoints_2d, np.float64) * (image_size / s.image.shape[0]) for s in samples])

@@ -6,15 +6,16 @@ fingerprint, the leaves' shapes and dtypes, the tree structure's text, and the d
 (`DataOrder.to_json`). It is read with `np.load(allow_pickle=False)` (no code runs) into a *template*
 state the caller builds from the same configuration, so a checkpoint of another configuration, a
 truncated file or a changed tree is refused with one line (`TrainingStateError`) instead of being
-loaded into the wrong slots. Writes go through `atomic_files.atomic_write` (a temporary file, fsync,
-rename): a run killed while saving keeps the previous checkpoint intact.
+loaded into the wrong slots. Writes go through `atomic_files.atomic_write` (a temporary file beside
+the target, flushed to disk, then renamed onto it): a run killed while saving keeps the previous
+checkpoint intact.
 """
 
 from __future__ import annotations
 
 import hashlib
-import io
 import json
+import os
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -22,7 +23,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from ..atomic_files import atomic_write_bytes
+from ..atomic_files import atomic_write
 from ..errors import TrainingStateError
 
 __all__ = ["CHECKPOINT_FORMAT", "config_fingerprint", "load_checkpoint", "save_checkpoint"]
@@ -60,10 +61,16 @@ def save_checkpoint(path: str | Path, state: Any, *, fingerprint: str, data_orde
         "data_order": data_order,
         "extra": extra or {},
     }
-    buffer = io.BytesIO()
-    np.savez(buffer, **{f"leaf_{i:05d}": a for i, a in enumerate(host)},
-             **{_META: np.asarray(json.dumps(meta))})
-    atomic_write_bytes(path, buffer.getvalue())
+    arrays = {f"leaf_{i:05d}": a for i, a in enumerate(host)}
+    arrays[_META] = np.asarray(json.dumps(meta))
+
+    def write(tmp: str) -> None:  # straight to the file: no second in-memory copy of the state
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+
+    atomic_write(path, write)
 
 
 def read_checkpoint_metadata(path: str | Path) -> dict:

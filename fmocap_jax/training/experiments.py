@@ -17,11 +17,15 @@ The body module's recipe (section 4.1) has `body-eft` (SPIN's network fine-tuned
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 from typing import Any
 
+from ..body_model import load_smplx
+from ..synthetic import default_model_path
 from .body_recipe import BodyTrainConfig, open_body_dataset, train_body
+from .datasets import open_hand_dataset, open_hand_eval_samples
 from .hand_recipe import HandTrainConfig, train_hand
 
 __all__ = ["BODY_PRESETS", "HAND_PRESETS", "TABLE_ROWS", "run_body_preset", "run_hand_preset"]
@@ -73,37 +77,41 @@ TABLE_ROWS: dict[str, list[tuple[str, str]]] = {
 """The rows of each table: (the paper's row label, preset)."""
 
 
-def _first_auc(evals: list[dict], dataset: str, step: int | None) -> float | None:
-    """The 3D AUC (20-50 mm, linspace) on `dataset` at `step` (None: the last evaluation)."""
+def _eval_value(evals: list[dict], dataset: str, key: str, step: int | None) -> float | None:
+    """`key` of the evaluation of `dataset` at `step` (None: its last evaluation)."""
     rows = [e for e in evals if e["dataset"] == dataset and (step is None or e["step"] == step)]
-    if not rows:
-        return None
-    row = rows[0] if step is not None else rows[-1]
-    value = row.get("auc_20_50_linspace")
+    value = rows[0 if step is not None else -1].get(key) if rows else None
     return None if value in (None, "") else float(value)
+
+
+def _preset(presets: dict, name: str, steps: int | None, model_path: str | None):
+    """The preset (with `steps` overridden) and the body model."""
+    if name not in presets:
+        raise ValueError(f"unknown preset {name!r}; `--list` shows them")
+    config = presets[name] if steps is None else dataclasses.replace(presets[name], steps=int(steps))
+    return config, load_smplx(model_path or default_model_path())
+
+
+def _summary_json(name: str, summary: dict, config, run_dir: Path, key: str, label: str) -> dict:
+    """The `--json` line: steps, first/last loss, and `key` on the first held-out set at step 0 and last."""
+    evals, first_set = summary["evals"], (config.eval_datasets or ("",))[0]
+    return {"preset": name, "steps": summary["steps"], "loss_first": summary["loss_first"],
+            "loss_last": summary["loss_last"], f"{label}_first": _eval_value(evals, first_set, key, 0),
+            f"{label}_last": _eval_value(evals, first_set, key, None), "devices": summary["devices"],
+            "steps_per_s": summary["steps_per_s"], "run_dir": str(run_dir)}
 
 
 def run_hand_preset(name: str, *, out: str | os.PathLike | None = None, data_root: str | None = None,
                     model_path: str | None = None, num_devices: int | None = None, steps: int | None = None,
                     progress: bool = True, stop_after: int | None = None) -> dict[str, Any]:
-    """Run (or resume) a preset; returns the summary with a `"json"` entry for `--json`.
+    """Run (or resume) a preset; returns the summary with a `"json"` entry for `--json` (`auc_first`,
+    `auc_last`: the 3D AUC 20-50 mm, linspace, on the first held-out set).
 
     Raises:
         ValueError: unknown preset. `FmocapError`s: missing datasets, a bad model file, a checkpoint of
         another configuration.
     """
-    import dataclasses
-
-    from ..body_model import load_smplx
-    from ..synthetic import default_model_path
-    from .datasets import open_hand_dataset, open_hand_eval_samples
-
-    if name not in HAND_PRESETS:
-        raise ValueError(f"unknown preset {name!r}; `--list` shows them")
-    config = HAND_PRESETS[name]
-    if steps is not None:
-        config = dataclasses.replace(config, steps=int(steps))
-    model = load_smplx(model_path or default_model_path())
+    config, model = _preset(HAND_PRESETS, name, steps, model_path)
     synthetic = dict(model=model, seed=config.seed, synthetic_options=config.synthetic_options)
     datasets = [open_hand_dataset(d, data_root, synthetic_samples=config.synthetic_samples, **synthetic)
                 for d, _ in config.datasets]
@@ -112,13 +120,7 @@ def run_hand_preset(name: str, *, out: str | os.PathLike | None = None, data_roo
     run_dir = Path(out) if out else Path("runs") / name
     summary = train_hand(config, run_dir, model, datasets, eval_sets, num_devices=num_devices,
                          progress=progress, stop_after=stop_after)
-    evals, first_set = summary["evals"], (config.eval_datasets or ("",))[0]
-    summary["json"] = {
-        "preset": name, "steps": summary["steps"], "loss_first": summary["loss_first"],
-        "loss_last": summary["loss_last"], "auc_first": _first_auc(evals, first_set, 0),
-        "auc_last": _first_auc(evals, first_set, None), "devices": summary["devices"],
-        "steps_per_s": summary["steps_per_s"], "run_dir": str(run_dir),
-    }
+    summary["json"] = _summary_json(name, summary, config, run_dir, "auc_20_50_linspace", "auc")
     return summary
 
 
@@ -139,19 +141,9 @@ def run_body_preset(name: str, *, out=None, data_root: str | None = None, model_
                     num_devices: int | None = None, steps: int | None = None, progress: bool = True,
                     stop_after: int | None = None) -> dict[str, Any]:
     """Run (or resume) a body preset; the summary's `"json"` has steps, losses and MPJPE first/last."""
-    import dataclasses
-
-    from ..body_model import load_smplx
-    from ..synthetic import default_model_path
-
-    if name not in BODY_PRESETS:
-        raise ValueError(f"unknown body preset {name!r}; known: {', '.join(BODY_PRESETS)}")
-    config = BODY_PRESETS[name]
-    if steps is not None:
-        config = dataclasses.replace(config, steps=int(steps))
+    config, model = _preset(BODY_PRESETS, name, steps, model_path)
     if config.init_from and data_root:
         config = dataclasses.replace(config, init_from=str(Path(data_root) / config.init_from))
-    model = load_smplx(model_path or default_model_path())
     kw = dict(model=model, image_size=config.image_size, seed=config.seed)
     datasets = [open_body_dataset(d, data_root, synthetic_samples=config.synthetic_samples, **kw)
                 for d, _ in config.datasets]
@@ -163,12 +155,5 @@ def run_body_preset(name: str, *, out=None, data_root: str | None = None, model_
     run_dir = Path(out) if out else Path("runs") / name
     summary = train_body(config, run_dir, model, datasets, eval_sets, num_devices=num_devices,
                          progress=progress, stop_after=stop_after)
-    first = [e for e in summary["evals"] if e["step"] == 0]
-    summary["json"] = {
-        "preset": name, "steps": summary["steps"], "loss_first": summary["loss_first"],
-        "loss_last": summary["loss_last"],
-        "mpjpe_first": first[0]["mpjpe_mm"] if first else None,
-        "mpjpe_last": summary["evals"][-1]["mpjpe_mm"] if summary["evals"] else None,
-        "devices": summary["devices"], "steps_per_s": summary["steps_per_s"], "run_dir": str(run_dir),
-    }
+    summary["json"] = _summary_json(name, summary, config, run_dir, "mpjpe_mm", "mpjpe")
     return summary

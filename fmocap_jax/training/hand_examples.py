@@ -1,10 +1,10 @@
-"""From `HandSample`s to training batches: the paper's preprocessing, the crop, augmentation, mixing.
+"""From `HandSample`s to training examples: the paper's preprocessing, the crop, augmentation.
 
 `prepare_hand_example` turns one loader sample into one `HandExample` (numpy, float32):
 
 1. left hands mirrored to right (`hand_preprocess.mirror_sample_to_right`), as the network sees them;
 2. the crop "given by 2D hand keypoints" (paper section 4.1): the box of the visible keypoints through
-   FrankMocap's square-and-margin rule (`preprocess.hand_crop_box`), zero-padded to a square,
+   FrankMocap's square-and-margin rule (`preprocess.hand_square_crop`), zero-padded to a square,
    resized to `image_size`;
 3. augmentation (`augment.augment`, the configured switches), annotations carried along;
 4. 3D keypoints rescaled about the wrist to our hand model's middle knuckle length
@@ -21,10 +21,9 @@ from __future__ import annotations
 import dataclasses
 from collections.abc import Sequence
 
-import cv2
 import numpy as np
 
-from ..preprocess import hand_crop_box
+from ..preprocess import hand_network_input, hand_square_crop
 from .augment import NO_AUGMENTATION, Augmentation, augment
 from .hand_losses import HandExample
 from .hand_preprocess import mirror_sample_to_right, rescale_to_knuckle
@@ -51,21 +50,13 @@ def keypoint_box(points: np.ndarray) -> tuple[float, float, float, float]:
 
 def square_crop(image: np.ndarray, points: np.ndarray, image_size: int) -> tuple[np.ndarray, int, int, int] | None:
     """The hand crop "given by 2D hand keypoints": FrankMocap's square-and-margin box around `points`
-    (`preprocess.hand_crop_box`), zero-padded to a square at its bottom/right where the image ends,
-    resized to `image_size`.
+    (`preprocess.hand_square_crop`), resized to `image_size` (area-averaged when shrinking).
 
     Returns:
         `(crop (S, S, 3) uint8, x0, y0, side)`: crop pixel `u` is image pixel `x0 + u * side / S`;
         None if the box is empty.
     """
-    x0, y0, x1, y1 = hand_crop_box(image.shape, keypoint_box(points))
-    if x1 <= x0 or y1 <= y0:
-        return None
-    side = max(x1 - x0, y1 - y0)
-    square = np.zeros((side, side, 3), np.uint8)
-    square[: y1 - y0, : x1 - x0] = image[y0:y1, x0:x1]
-    interpolation = cv2.INTER_AREA if side > image_size else cv2.INTER_LINEAR
-    return cv2.resize(square, (image_size, image_size), interpolation=interpolation), x0, y0, side
+    return hand_square_crop(image, keypoint_box(points), image_size, interpolation=None)
 
 
 def prepare_hand_example(
@@ -110,7 +101,7 @@ def prepare_hand_example(
         pose, has_pose = np.asarray(sample.hand_pose, np.float64) - reference.hand_mean, 1.0
     f32 = np.float32
     return HandExample(
-        image=((out.image.astype(f32) / 255.0 - 0.5) / 0.5).astype(f32),
+        image=hand_network_input(out.image),
         keypoints_2d=((out.keypoints_2d - half) / half).astype(f32),
         visible=visible.astype(f32),
         keypoints_3d=np.asarray(kp3d_out, f32),

@@ -24,6 +24,7 @@ from ..camera import project_hand_weak_perspective
 from ..evaluation import hand_benchmark_2d, hand_benchmark_3d
 from ..hand_model import HandModel, hand_joints, make_hand_model
 from ..regressor_outputs import fit_betas, hand_prediction_from_vector
+from ..preprocess import hand_network_input
 from ..regressors import HandRegressor, hand_regressor, init_hand_regressor, save_regressor
 from .augment import TABLE4_AUGMENTATIONS
 from .hand_examples import HandReference, prepare_hand_example, square_crop, stack_examples
@@ -95,7 +96,7 @@ def predict_hand_samples(
         c = square_crop(right.image, np.asarray(right.keypoints_2d)[visible], image_size) if visible.any() else None
         if c is None:
             continue
-        crops.append(((c[0].astype(np.float32) / 255.0 - 0.5) / 0.5))
+        crops.append(hand_network_input(c[0]))
         where.append((i, c[1], c[2], c[3], sample.side == "left", sample.image.shape[1]))
     for start in range(0, len(crops), batch_size):
         chunk = np.stack(crops[start:start + batch_size])
@@ -106,7 +107,7 @@ def predict_hand_samples(
         rel, uv = (np.asarray(a, np.float64)[:count] for a in _predicted_joints(model, hand, vectors, image_size))
         for (i, x0, y0, side, is_left, width), r, u in zip(where[start:start + batch_size], rel, uv):
             xy = u * (side / image_size) + np.array([x0, y0])
-            if is_left:
+            if is_left:  # back to the unmirrored image and camera frame
                 r = r * np.array([-1.0, 1.0, 1.0])
                 xy = np.stack([width - xy[:, 0], xy[:, 1]], axis=1)
             j3[i], j2[i], ok[i] = r, xy, True
@@ -173,7 +174,7 @@ def train_hand(
     """
     hand = make_hand_model(model, "right")
     reference = hand_reference(model, hand)
-    prepare = functools.partial(_prepare, reference=reference, image_size=config.image_size,
+    prepare = functools.partial(prepare_hand_example, reference=reference, image_size=config.image_size,
                                 augmentation=TABLE4_AUGMENTATIONS[config.augmentation])
     stream = MixedStream(datasets, [w for _, w in config.datasets], prepare, stack_examples, seed=config.seed)
     eval_sets = dict(eval_sets or {})
@@ -194,7 +195,3 @@ def train_hand(
         finish=lambda folder, params: save_regressor(folder / "hand_regressor.npz", params),
         num_devices=num_devices, stop_after=stop_after, progress=progress)
     return {"name": config.name, **summary}
-
-
-def _prepare(sample, rng, **kw):
-    return prepare_hand_example(sample, rng, **kw)

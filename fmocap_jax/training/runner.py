@@ -170,7 +170,7 @@ def run_training(
     ckpt = run_dir / "checkpoint.npz"
     log = JsonlLog(run_dir / "train_log.jsonl")
     evals = CsvLog(run_dir / "eval.csv", ["step", *(eval_fields or ["dataset"])])
-    history: dict[str, Any] = {"loss_first": None, "loss_last": None, "recent_losses": [], "evals": []}
+    history: dict[str, Any] = {"loss_first": None, "recent_losses": [], "evals": []}
     if ckpt.exists():
         state, meta = load_checkpoint(ckpt, state, fingerprint=fingerprint)
         order = DataOrder.from_json(meta["data_order"])
@@ -222,7 +222,6 @@ def run_training(
                 if history["loss_first"] is None:
                     history["loss_first"] = loss
                 history["recent_losses"] = (history["recent_losses"] + [loss])[-schedule.log_every:]
-                history["loss_last"] = float(np.mean(history["recent_losses"]))
                 if step % schedule.log_every == 0 or step == end:
                     log.append({"step": step, **{k: float(v) for k, v in metrics.items()},
                                 "steps_per_s": bar.rate(step), "skipped": order.skipped})
@@ -240,7 +239,7 @@ def run_training(
         pool.shutdown(wait=False, cancel_futures=True)
     finished = step >= schedule.steps
     if finished:
-        if not history["evals"] or history["evals"][-1]["step"] != step:
+        if evaluate is not None and (not history["evals"] or history["evals"][-1]["step"] != step):
             run_evaluation(step)
             save_checkpoint(ckpt, state, fingerprint=fingerprint, data_order=order.to_json(),
                             extra={"history": history})
@@ -249,8 +248,9 @@ def run_training(
     steady = None
     if timed_from is not None and step > timed_from[1]:
         steady = (step - timed_from[1]) / (time.perf_counter() - timed_from[0])
+    recent = history["recent_losses"]
     summary = {"steps": step, "finished": finished, "loss_first": history["loss_first"],
-               "loss_last": history["loss_last"], "evals": history["evals"], "steps_per_s": steady,
+               "loss_last": float(np.mean(recent)) if recent else None, "evals": history["evals"], "steps_per_s": steady,
                "wall_s": time.perf_counter() - t_start, "devices": 1 if mesh is None else int(mesh.devices.size)}
     atomic_write_json(run_dir / "results.json", summary)
     return summary

@@ -11,7 +11,7 @@ import numpy as np
 from ...errors import DatasetError
 from ...safe_pickle import MALFORMED_PICKLE_ERRORS, safe_load_pickle
 
-__all__ = ["dataset_index", "read_image_bgr", "read_json", "read_pickle", "require_dir", "require_file"]
+__all__ = ["dataset_index", "numeric_array", "read_image_bgr", "read_json", "read_pickle", "require_dir", "require_file"]
 
 
 def require_dir(path: Path, what: str) -> Path:
@@ -67,3 +67,21 @@ def dataset_index(index, length: int, what: str) -> int:
     if not -length <= index < length:
         raise IndexError(f"{what}: index {index} out of range for {length} samples")
     return int(index) % length
+
+
+def numeric_array(value, shape: tuple[int, ...], what: str, *, finite: bool = True) -> np.ndarray:
+    """`value` as a float64 array of `shape`.
+
+    Raises:
+        DatasetError: `"{what} is not numeric"`, `"{what} must have shape ..."` or (with `finite`)
+            `"{what} has non-finite values"`; `what` names the file and the field.
+    """
+    try:
+        array = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise DatasetError(f"{what} is not numeric") from None
+    if array.shape != tuple(shape):
+        raise DatasetError(f"{what} must have shape {tuple(shape)}, got {array.shape}")
+    if finite and not np.all(np.isfinite(array)):
+        raise DatasetError(f"{what} has non-finite values")
+    return array

@@ -90,15 +90,7 @@ def _meta_array(meta: dict, key: str, shape: tuple[int, ...], path: Path) -> np.
       DatasetError: present but not a numeric array of that shape.
     """
     value = meta.get(key)
-    if value is None:
-        return None
-    try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise DatasetError(f"{path}: {key} is not a numeric array") from None
-    if array.shape != shape:
-        raise DatasetError(f"{path}: {key} must have shape {shape}, got {array.shape}")
-    return array
+    return None if value is None else _io.numeric_array(value, shape, f"{path}: {key}", finite=False)
 
 
 def _read_frame_list(path: Path) -> list[tuple[str, str]]:

@@ -25,7 +25,7 @@ import numpy as np
 
 from ...errors import DatasetError
 from ..samples import NUM_HAND_KEYPOINTS, HandSample, check_hand_sample
-from ._io import dataset_index, read_image_bgr, read_json, require_dir
+from ._io import dataset_index, numeric_array, read_image_bgr, read_json, require_dir
 
 __all__ = ["MPII_NZSL_SPLITS", "MpiiNzsl"]
 
@@ -63,14 +63,7 @@ class MpiiNzsl:
             contents = read_json(path)
             if not isinstance(contents, dict) or "hand_pts" not in contents or "is_left" not in contents:
                 raise DatasetError(f"{path}: expected a JSON object with 'hand_pts' and 'is_left'")
-            try:
-                points = np.asarray(contents["hand_pts"], dtype=np.float64)
-            except (TypeError, ValueError):
-                raise DatasetError(f"{path}: 'hand_pts' is not a numeric array") from None
-            if points.shape != (NUM_HAND_KEYPOINTS, 3):
-                raise DatasetError(f"{path}: 'hand_pts' must have shape ({NUM_HAND_KEYPOINTS}, 3), got {points.shape}")
-            if not np.all(np.isfinite(points)):
-                raise DatasetError(f"{path}: 'hand_pts' has non-finite values")
+            points = numeric_array(contents["hand_pts"], (NUM_HAND_KEYPOINTS, 3), f"{path}: 'hand_pts'")
             if contents["is_left"] not in (0, 1, True, False):
                 raise DatasetError(f"{path}: 'is_left' must be 0 or 1, got {contents['is_left']!r}")
             keypoints.append(points[:, :2] + float(pixel_offset))

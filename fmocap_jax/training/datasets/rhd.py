@@ -41,7 +41,7 @@ import numpy as np
 from ...errors import DatasetError
 from ...evaluation.metrics import OPENPOSE_MIDDLE_MCP, OPENPOSE_MIDDLE_PIP, OPENPOSE_WRIST, RHD_ORDER
 from ..samples import NUM_HAND_KEYPOINTS, HandSample, check_hand_sample
-from ._io import dataset_index, read_image_bgr, read_pickle, require_dir
+from ._io import dataset_index, numeric_array, read_image_bgr, read_pickle, require_dir
 
 __all__ = ["HAND_SELECTIONS", "RHD_IMAGE_SIZE", "RHD_SPLITS", "RHD_TO_OPENPOSE", "Rhd", "dominant_side_from_mask"]
 
@@ -74,15 +74,7 @@ def dominant_side_from_mask(mask: np.ndarray) -> str:
 
 
 def _entry_array(value, shape: tuple[int, ...], path: Path, index, key: str) -> np.ndarray:
-    try:
-        array = np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise DatasetError(f"{path}: sample {index} key '{key}' is not numeric") from None
-    if array.shape != shape:
-        raise DatasetError(f"{path}: sample {index} key '{key}' must have shape {shape}, got {array.shape}")
-    if not np.all(np.isfinite(array)):
-        raise DatasetError(f"{path}: sample {index} key '{key}' has non-finite values")
-    return array
+    return numeric_array(value, shape, f"{path}: sample {index} key '{key}'")
 
 
 class Rhd:
