@@ -174,7 +174,7 @@ def _comparison(jax, worker, nets, chunks, rounds) -> tuple[dict, dict]:
         `(seconds, gflops)`: per `(who, chunk)` the seconds per chunk of each round, and per library
         the GEMM GFLOP/s of each round.
     """
-    from fmocap_jax.regressors import body_regressor, hand_regressor
+    from fmocap_jax.regressors.frankmocap import body_regressor, hand_regressor
 
     hand_net, body_net = nets
     inputs = {c: tuple(jax.numpy.asarray(_crops(n)) for n in _batches(c)) for c in chunks}
@@ -204,7 +204,7 @@ def _comparison(jax, worker, nets, chunks, rounds) -> tuple[dict, dict]:
 
 def _network_flops(jax, nets, chunk) -> float:
     """XLA's FLOP count of the body and hand programs at a chunk's batch sizes, per frame."""
-    from fmocap_jax.regressors import body_regressor, hand_regressor
+    from fmocap_jax.regressors.frankmocap import body_regressor, hand_regressor
 
     hand_net, body_net = nets
     nb, nh = _batches(chunk)
@@ -231,11 +231,11 @@ def main() -> None:
     worker = Worker(__file__, *map(str, args.chunks))
     jax = start_jax(sync_dispatch=True)
     sys.path.insert(0, str(REPO))
-    from fmocap_jax.body_model import load_smplx
+    from fmocap_jax.body.body_model import load_smplx
     from fmocap_jax.pipeline import modules
     from fmocap_jax.pipeline.demo_clip import write_demo_clip
     from fmocap_jax.pipeline.run import RunOptions, run_pipeline
-    from fmocap_jax.regressors import init_body_regressor, init_hand_regressor
+    from fmocap_jax.regressors.frankmocap import init_body_regressor, init_hand_regressor
 
     assert modules.BATCH_QUANTUM == BATCH_QUANTUM, modules.BATCH_QUANTUM
     load_before = os.getloadavg()[0]

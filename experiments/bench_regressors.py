@@ -55,7 +55,7 @@ def _mean_pose() -> np.ndarray:
 
 
 def _hand_mean_params(mean_pose: np.ndarray) -> np.ndarray:
-    """Same as `fmocap_jax.regressors.hand_mean_params` (checked in main), without importing JAX."""
+    """Same as `fmocap_jax.regressors.frankmocap.hand_mean_params` (checked in main), without importing JAX."""
     return np.concatenate([[5.0, 0, 0, 0, 0, 0], mean_pose[3:48], np.zeros(10)]).astype(np.float32)
 
 
@@ -131,7 +131,7 @@ def main() -> None:
     import jax.numpy as jnp
 
     sys.path.insert(0, REPO)
-    from fmocap_jax.regressors import (
+    from fmocap_jax.regressors.frankmocap import (
         body_regressor,
         body_regressor_from_state_dict,
         hand_mean_params,

@@ -233,7 +233,7 @@ def main() -> None:
     import jax.numpy as jnp
 
     sys.path.insert(0, REPO)
-    from fmocap_jax import resnet as R
+    from fmocap_jax.regressors import resnet as R
 
     params, _ = R.resnet50_params_from_state_dict(sd)
     folded = R.fold_batch_norm(params)

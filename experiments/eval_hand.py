@@ -38,12 +38,12 @@ def main(argv=None) -> int:
     p.add_argument("--json", action="store_true", help="end with one JSON line")
     args = p.parse_args(argv)
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-    from fmocap_jax.atomic_files import atomic_write_json
-    from fmocap_jax.body_model import load_smplx
+    from fmocap_jax.files.atomic_files import atomic_write_json
+    from fmocap_jax.body.body_model import load_smplx
     from fmocap_jax.errors import FmocapError
-    from fmocap_jax.hand_model import make_hand_model
-    from fmocap_jax.regressors import load_frankmocap_hand
-    from fmocap_jax.synthetic import default_model_path
+    from fmocap_jax.body.hand_model import make_hand_model
+    from fmocap_jax.regressors.frankmocap import load_frankmocap_hand
+    from fmocap_jax.body.synthetic import default_model_path
     from fmocap_jax.training.datasets import open_hand_eval_samples
     from fmocap_jax.training.experiments import HAND_PRESETS
     from fmocap_jax.training.hand_recipe import evaluate_hand_network

@@ -11,21 +11,21 @@ from .errors import FmocapError
 
 
 def _make_model(args: argparse.Namespace) -> None:
-    from .synthetic import write_synthetic_smplx
+    from .body.synthetic import write_synthetic_smplx
 
     path = write_synthetic_smplx(args.out, seed=args.seed)
     print(f"wrote the embedded synthetic SMPL-X model (seed {args.seed}) to {path}")
 
 
 def _demo(args: argparse.Namespace) -> None:
-    from .demo import run_demo
+    from .pipeline.demo import run_demo
 
     run_demo(args.out, args.smplx_model, num_frames=args.frames)
     print(f"wrote the clip, three runs' overlay videos, motion, BVH and meshes under {args.out}/")
 
 
 def _convert_checkpoint(args: argparse.Namespace) -> None:
-    from .regressors import load_frankmocap_body, load_frankmocap_hand, save_regressor
+    from .regressors.frankmocap import load_frankmocap_body, load_frankmocap_hand, save_regressor
 
     if args.out.suffix != ".npz":
         raise FmocapError(f"--out must name a .npz file, got {args.out}")

@@ -14,6 +14,6 @@ jax.config.update("jax_numpy_rank_promotion", "raise")
 @pytest.fixture(scope="session")
 def embedded_model_path():
     """The embedded synthetic SMPL-X model (seed 0): the cached default, built on first use."""
-    from fmocap_jax.synthetic import default_model_path
+    from fmocap_jax.body.synthetic import default_model_path
 
     return default_model_path()

@@ -17,7 +17,7 @@ from typing import Literal
 import numpy as np
 import scipy.sparse
 
-from fmocap_jax.skeleton import JOINT_NAMES, NUM_JOINTS, NUM_LANDMARKS, NUM_POSE_BASIS, PARENTS
+from fmocap_jax.body.skeleton import JOINT_NAMES, NUM_JOINTS, NUM_LANDMARKS, NUM_POSE_BASIS, PARENTS
 
 FULL_NUM_VERTS = 10475
 FULL_NUM_FACES = 20908

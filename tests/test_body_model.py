@@ -23,7 +23,7 @@ from fmocap_jax import (
     smplx_forward,
     smplx_joints,
 )
-from fmocap_jax.skeleton import NUM_OUTPUT_JOINTS
+from fmocap_jax.body.skeleton import NUM_OUTPUT_JOINTS
 
 BATCH = 4
 forward_batch = jax.jit(jax.vmap(smplx_forward, in_axes=(None, 0)))

@@ -14,13 +14,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fmocap_jax.body_model import load_smplx, smplx_joints
-from fmocap_jax.camera import project_body_weak_perspective
+from fmocap_jax.body.body_model import load_smplx, smplx_joints
+from fmocap_jax.geometry.camera import project_body_weak_perspective
 from fmocap_jax.errors import DatasetError
-from fmocap_jax.preprocess import IMAGENET_MEAN, IMAGENET_STD
-from fmocap_jax.regressor_outputs import BodyPrediction, body_prediction_to_smplx
-from fmocap_jax.regressors import init_body_regressor
-from fmocap_jax.rotation import axis_angle_to_matrix, matrix_to_rot6d, rot6d_to_matrix
+from fmocap_jax.regressors.preprocess import IMAGENET_MEAN, IMAGENET_STD
+from fmocap_jax.regressors.outputs import BodyPrediction, body_prediction_to_smplx
+from fmocap_jax.regressors.frankmocap import init_body_regressor
+from fmocap_jax.geometry.rotation import axis_angle_to_matrix, matrix_to_rot6d, rot6d_to_matrix
 from fmocap_jax.training.body_losses import (
     BODY_KEYPOINT_JOINT_IDS,
     BODY_KEYPOINT_NAMES,

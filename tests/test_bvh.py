@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from fmocap_jax import skeleton
-from fmocap_jax.body_model import SmplxParams, full_pose, load_smplx, rest_joints, smplx_joints
-from fmocap_jax.bvh import ROTATION_ORDERS, BvhFileError, bvh_joint_positions, read_bvh, write_bvh
+from fmocap_jax.body import skeleton
+from fmocap_jax.body.body_model import SmplxParams, full_pose, load_smplx, rest_joints, smplx_joints
+from fmocap_jax.body.bvh import ROTATION_ORDERS, BvhFileError, bvh_joint_positions, read_bvh, write_bvh
 from fmocap_jax.errors import FmocapError
 
 NUM_FRAMES = 5

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fmocap_jax.camera import (
+from fmocap_jax.geometry.camera import (
     CROP_SIZE,
     CropInfo,
     body_camera_to_image,

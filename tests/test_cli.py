@@ -110,7 +110,7 @@ def released_files(tmp_path_factory):
     import torch
     from torch_reference import HMR, HandNet, randomise
 
-    from fmocap_jax.regressors import hand_mean_params
+    from fmocap_jax.regressors.frankmocap import hand_mean_params
 
     torch.set_num_threads(2)
     folder = tmp_path_factory.mktemp("released")
@@ -127,7 +127,7 @@ def released_files(tmp_path_factory):
 
 
 def test_convert_checkpoint_hand(tmp_path, released_files, capsys):
-    from fmocap_jax.regressors import hand_regressor, load_frankmocap_hand
+    from fmocap_jax.regressors.frankmocap import hand_regressor, load_frankmocap_hand
 
     ckpt, mean = released_files / "pose_shape_best.pth", released_files / "mean_mano_params.pkl"
     out = tmp_path / "hand.npz"
@@ -140,7 +140,7 @@ def test_convert_checkpoint_hand(tmp_path, released_files, capsys):
 
 
 def test_convert_checkpoint_body(tmp_path, released_files, capsys):
-    from fmocap_jax.regressors import body_regressor, load_frankmocap_body
+    from fmocap_jax.regressors.frankmocap import body_regressor, load_frankmocap_body
 
     ckpt, out = released_files / "body.pt", tmp_path / "body.npz"
     assert main(["convert-checkpoint", "body", str(ckpt), "--out", str(out)]) == 0

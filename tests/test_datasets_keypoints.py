@@ -454,9 +454,9 @@ def test_knuckle_length_and_rescale():
 
 
 def test_reference_knuckle_length_is_our_models_middle_bone(embedded_model_path):
-    from fmocap_jax.body_model import load_smplx
-    from fmocap_jax.hand_model import make_hand_model
-    from fmocap_jax.skeleton import JOINT_NAMES
+    from fmocap_jax.body.body_model import load_smplx
+    from fmocap_jax.body.hand_model import make_hand_model
+    from fmocap_jax.body.skeleton import JOINT_NAMES
 
     model = load_smplx(embedded_model_path)
     rest_joints = np.asarray(model.J_template, np.float64)

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from fmocap_jax.errors import DatasetError, UnsafePickleError
-from fmocap_jax.skeleton import JOINT_NAMES, RIGHT_HAND_JOINTS
+from fmocap_jax.body.skeleton import JOINT_NAMES, RIGHT_HAND_JOINTS
 from fmocap_jax.training.datasets.freihand import FreiHand, project_to_pixels
 from fmocap_jax.training.datasets.ho3d import Ho3d, opengl_to_opencv_rotation
 from fmocap_jax.training.datasets.mano import (

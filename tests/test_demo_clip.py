@@ -10,9 +10,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fmocap_jax import skeleton
-from fmocap_jax.body_model import full_pose, load_smplx, shape_coefficients
-from fmocap_jax.camera import CropInfo, crop_to_image, project_body_weak_perspective
+from fmocap_jax.body import skeleton
+from fmocap_jax.body.body_model import full_pose, load_smplx, shape_coefficients
+from fmocap_jax.geometry.camera import CropInfo, crop_to_image, project_body_weak_perspective
 from fmocap_jax.integration.keypoints import OPENPOSE_BODY25_HANDS
 from fmocap_jax.integration.kinematics import keypoints_3d
 from fmocap_jax.integration.objective import JOINT_LIMITS

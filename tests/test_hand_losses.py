@@ -7,9 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fmocap_jax.body_model import load_smplx
-from fmocap_jax.camera import project_hand_weak_perspective
-from fmocap_jax.hand_model import hand_joints, hand_params_from_vector, make_hand_model
+from fmocap_jax.body.body_model import load_smplx
+from fmocap_jax.geometry.camera import project_hand_weak_perspective
+from fmocap_jax.body.hand_model import hand_joints, hand_params_from_vector, make_hand_model
 from fmocap_jax.training.hand_losses import HandExample, HandLossWeights, combine_hand_terms, hand_loss_terms
 
 S = 64

@@ -20,11 +20,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from fmocap_jax import skeleton
-from fmocap_jax.body_model import SmplxParams, build_smplx_model, smplx_forward
-from fmocap_jax.camera import mirror_camera
+from fmocap_jax.body import skeleton
+from fmocap_jax.body.body_model import SmplxParams, build_smplx_model, smplx_forward
+from fmocap_jax.geometry.camera import mirror_camera
 from fmocap_jax.errors import ModelFileError, UnsafePickleError
-from fmocap_jax.hand_model import (
+from fmocap_jax.body.hand_model import (
     HAND_VECTOR_SIZE,
     HandParams,
     hand_forward,
@@ -112,8 +112,8 @@ def random_model_with_correctives():
 
 @pytest.fixture(scope="module")
 def embedded_model():
-    from fmocap_jax.body_model import load_smplx
-    from fmocap_jax.synthetic import default_model_path
+    from fmocap_jax.body.body_model import load_smplx
+    from fmocap_jax.body.synthetic import default_model_path
 
     return load_smplx(default_model_path())
 

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fmocap_jax.body_model import load_smplx
+from fmocap_jax.body.body_model import load_smplx
 from fmocap_jax.errors import TrainingStateError
 from fmocap_jax.training.checkpoints import load_checkpoint, save_checkpoint
 from fmocap_jax.training.hand_recipe import HandTrainConfig, train_hand

@@ -9,8 +9,8 @@ import pytest
 
 import fmocap_jax as fj
 from fmocap_jax.integration import ExemplarConfig, exemplar_fine_tune, synthetic_clip
-from fmocap_jax.regressors import BodyRegressor, Linear
-from fmocap_jax.resnet import init_resnet50
+from fmocap_jax.regressors.frankmocap import BodyRegressor, Linear
+from fmocap_jax.regressors.resnet import init_resnet50
 
 
 @pytest.fixture(scope="module", autouse=True)

@@ -19,15 +19,15 @@ import jax.numpy as jnp
 import pytest
 
 import fmocap_jax
-from fmocap_jax import skeleton
-from fmocap_jax.body_model import SmplxParams, full_pose, shape_coefficients
-from fmocap_jax.hand_model import HandParams, hand_joints, make_hand_model
+from fmocap_jax.body import skeleton
+from fmocap_jax.body.body_model import SmplxParams, full_pose, shape_coefficients
+from fmocap_jax.body.hand_model import HandParams, hand_joints, make_hand_model
 from fmocap_jax.integration import FitConfig, copy_and_paste, synthetic_clip, wrist_global_to_local, wrist_local_to_global
 from fmocap_jax.integration.keypoints import (
     KEYPOINT_PARTS, MEDIAPIPE_HOLISTIC, OPENPOSE_BODY25_HANDS, keypoint_set)
 from fmocap_jax.integration.kinematics import fitting_keypoints, keypoints_3d, keypoints_jvp
-from fmocap_jax.regressor_outputs import BodyPrediction, HandPrediction
-from fmocap_jax.rotation import axis_angle_to_matrix, matrix_to_axis_angle, skew
+from fmocap_jax.regressors.outputs import BodyPrediction, HandPrediction
+from fmocap_jax.geometry.rotation import axis_angle_to_matrix, matrix_to_axis_angle, skew
 
 from helpers import write_random_smplx
 

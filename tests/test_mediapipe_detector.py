@@ -212,8 +212,10 @@ def test_rendered_synthetic_body_is_found(detector, embedded_model_path):
     and any hand it finds sits at a pose wrist."""
     import jax
 
-    from fmocap_jax import demo_poses, render
-    from fmocap_jax.body_model import load_smplx, smplx_forward
+    from fmocap_jax.body import demo_poses
+
+    from fmocap_jax.geometry import render
+    from fmocap_jax.body.body_model import load_smplx, smplx_forward
 
     model = load_smplx(embedded_model_path)
     vertices = np.asarray(jax.jit(smplx_forward)(model, demo_poses.pose_params(model, "t_pose")).vertices)
@@ -244,7 +246,7 @@ def test_pipeline_runs_with_the_mediapipe_detector(tmp_path, embedded_model_path
     so nothing compiles the fit): the person is found in most frames, its box covers the rendered
     silhouette, and the keypoints recorded are MediaPipe's."""
     pytest.importorskip("mediapipe")
-    from fmocap_jax.body_model import load_smplx
+    from fmocap_jax.body.body_model import load_smplx
     from fmocap_jax.pipeline.demo_clip import write_demo_clip
     from fmocap_jax.pipeline.run import RunOptions, run_pipeline
     from fmocap_jax.pipeline.simulated import SimulatedRegressors

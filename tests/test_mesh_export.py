@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from fmocap_jax import mesh_export
+from fmocap_jax.files import mesh_export
 from fmocap_jax.errors import FmocapError
 
 

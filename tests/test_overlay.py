@@ -7,7 +7,7 @@ import trimesh
 
 from fmocap_jax.pipeline.overlay import FrameWriter, overlay_frame, side_view_vertices
 from fmocap_jax.pipeline.sources import open_source
-from fmocap_jax.render import VIEW_BACKGROUND, render_mesh
+from fmocap_jax.geometry.render import VIEW_BACKGROUND, render_mesh
 
 SIZE = (120, 160)
 

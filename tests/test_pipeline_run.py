@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 
 from fmocap_jax import load_smplx, smplx_joints
-from fmocap_jax.body_model import SmplxParams
-from fmocap_jax.bvh import bvh_joint_positions, read_bvh
-from fmocap_jax.camera import CropInfo, body_camera_for_crop, body_camera_to_image
+from fmocap_jax.body.body_model import SmplxParams
+from fmocap_jax.body.bvh import bvh_joint_positions, read_bvh
+from fmocap_jax.geometry.camera import CropInfo, body_camera_for_crop, body_camera_to_image
 from fmocap_jax.cli import main
 from fmocap_jax.integration.keypoints import OPENPOSE_BODY25_HANDS
 from fmocap_jax.pipeline.demo_clip import write_demo_clip
@@ -109,7 +109,7 @@ def test_smoothing_keeps_the_track_near_its_frames(model, clip, full_run, tmp_pa
     """Smoothed rotations stay near the raw ones (the untrained fits' orientation jumps by up to
     ~30 degrees between frames here): in particular the global orientation, a half turn about x
     whose rotation vector flips sign between frames (averaged per component it would be ~180 off)."""
-    from fmocap_jax.rotation import axis_angle_to_matrix
+    from fmocap_jax.geometry.rotation import axis_angle_to_matrix
 
     _run(model, clip, tmp_path / "out", smooth=True)
     raw, smooth = read_track(full_run[0] / "tracks" / "track_000.npz"), read_track(tmp_path / "out" / "tracks" / "track_000.npz")
@@ -203,7 +203,7 @@ def test_render_draws_the_mesh_where_it_projects(model, full_run, clip):
     assert picture.shape == (240, 640, 3)  # the frame and the side view
     params = SmplxParams(*(jnp.asarray(track[f][i]) for f in PARAM_FIELDS))
     from fmocap_jax import smplx_forward
-    from fmocap_jax.render import render_mesh
+    from fmocap_jax.geometry.render import render_mesh
 
     crop = CropInfo(jnp.asarray(track["crop_scale"][i]), jnp.asarray(track["crop_top_left"][i]))
     vertices = np.asarray(body_camera_to_image(smplx_forward(model, params).vertices, jnp.asarray(track["camera"][i]), crop))
@@ -353,7 +353,7 @@ def test_a_corrupt_keypoint_file_skips_its_frame_only(model, clip, tmp_path):
 def network_files(tmp_path_factory):
     """Freshly initialised hand and body networks saved in our `.npz` format (the same compute as
     FrankMocap's trained ones)."""
-    from fmocap_jax.regressors import init_body_regressor, init_hand_regressor, save_regressor
+    from fmocap_jax.regressors.frankmocap import init_body_regressor, init_hand_regressor, save_regressor
 
     folder = tmp_path_factory.mktemp("nets")
     key_hand, key_body = jax.random.split(jax.random.PRNGKey(0))

@@ -1,4 +1,4 @@
-"""fmocap_jax.preprocess: crops, ratios and top-left corners (boxes at the image borders included),
+"""fmocap_jax.regressors.preprocess: crops, ratios and top-left corners (boxes at the image borders included),
 compared with straightforward re-implementations written here, plus the left-hand mirror round trip.
 """
 
@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fmocap_jax.preprocess import (
+from fmocap_jax.regressors.preprocess import (
     IMAGENET_MEAN,
     IMAGENET_STD,
     body_crop,
@@ -18,7 +18,7 @@ from fmocap_jax.preprocess import (
     hand_crop_box,
     unflip_left_hand_output,
 )
-from fmocap_jax.rotation import axis_angle_to_matrix
+from fmocap_jax.geometry.rotation import axis_angle_to_matrix
 
 H, W = 100, 120
 

@@ -1,4 +1,4 @@
-"""fmocap_jax.regressor_outputs: regressor vectors -> parameters -> geometry in the crop and the image.
+"""fmocap_jax.regressors.outputs: regressor vectors -> parameters -> geometry in the crop and the image.
 
 On the embedded synthetic model (left-right symmetric vertex for vertex, mirrored mean hands), so the
 left-hand un-flip can be checked exactly: a left hand regressed from the mirrored crop, un-flipped and
@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 
 from fmocap_jax import load_smplx
-from fmocap_jax.camera import CropInfo
-from fmocap_jax.hand_model import hand_forward, make_hand_model
-from fmocap_jax.preprocess import unflip_left_hand_output
-from fmocap_jax.regressor_outputs import (
+from fmocap_jax.geometry.camera import CropInfo
+from fmocap_jax.body.hand_model import hand_forward, make_hand_model
+from fmocap_jax.regressors.preprocess import unflip_left_hand_output
+from fmocap_jax.regressors.outputs import (
     BodyPrediction,
     HandPrediction,
     body_prediction_joints_image,
@@ -26,7 +26,7 @@ from fmocap_jax.regressor_outputs import (
     hand_prediction_from_vector,
     hand_prediction_geometry,
 )
-from fmocap_jax.rotation import axis_angle_to_matrix
+from fmocap_jax.geometry.rotation import axis_angle_to_matrix
 
 PIXEL_ATOL = 1e-2
 CROP = CropInfo(scale_ratio=np.asarray(224 / 150.0), top_left=np.asarray([30.0, 40.0]))

@@ -1,8 +1,8 @@
-"""fmocap_jax.regressors against torch networks with the released key layouts (tests/torch_reference.py).
+"""fmocap_jax.regressors.frankmocap against torch networks with the released key layouts (tests/torch_reference.py).
 
 The torch networks have random weights and randomised BN statistics; they are converted through
 `state_dict()` -> numpy, and through `torch.save` files read by our torch-free reader
-(`fmocap_jax.torch_checkpoint`), including `module.` prefixes and SPIN's `{'model': ...}` layout with
+(`fmocap_jax.files.torch_checkpoint`), including `module.` prefixes and SPIN's `{'model': ...}` layout with
 and without the `init_*` buffers.
 
 Tolerances (float32 on both sides, two random 224x224 images per network): the hand output is
@@ -23,7 +23,7 @@ import pytest
 import torch
 
 from fmocap_jax.errors import CheckpointError
-from fmocap_jax.regressors import (
+from fmocap_jax.regressors.frankmocap import (
     BodyRegressor,
     HandRegressor,
     body_regressor,
@@ -37,8 +37,8 @@ from fmocap_jax.regressors import (
     load_frankmocap_hand,
     save_regressor,
 )
-from fmocap_jax.resnet import resnet50_state_dict_shapes
-from fmocap_jax.rotation import rot6d_to_matrix
+from fmocap_jax.regressors.resnet import resnet50_state_dict_shapes
+from fmocap_jax.geometry.rotation import rot6d_to_matrix
 from torch_reference import HMR, HandNet, numpy_state_dict, randomise
 
 torch.set_num_threads(2)
@@ -136,7 +136,7 @@ def test_hand_conversion_strict(hand_sd, mean_pose, hand_net):
 
 
 def test_single_example_shapes(hand_net, images):
-    from fmocap_jax.regressors import body_regressor_single, hand_regressor_single
+    from fmocap_jax.regressors.frankmocap import body_regressor_single, hand_regressor_single
 
     with pytest.raises(ValueError, match="vmap"):
         hand_regressor_single(hand_net, images)  # a batch: refused at trace time
@@ -170,7 +170,7 @@ def test_hand_files(tmp_path, hand_torch, hand_net, mean_pose):
 
 
 def test_save_folded_resnet(tmp_path, hand_net):
-    from fmocap_jax.resnet import fold_batch_norm
+    from fmocap_jax.regressors.resnet import fold_batch_norm
 
     folded = HandRegressor(resnet=fold_batch_norm(hand_net.resnet), fc1=hand_net.fc1,
                            feat_encoder=hand_net.feat_encoder, regressor=hand_net.regressor,

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from fmocap_jax import render
+from fmocap_jax.geometry import render
 
 HEADLIGHT = (0.0, 0.0, -1.0)  # light from the viewer: intensity = n . view, no ambient needed
 WHITE = (1.0, 1.0, 1.0)

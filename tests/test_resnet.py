@@ -1,4 +1,4 @@
-"""fmocap_jax.resnet against a torch ResNet-50 with torchvision's module names.
+"""fmocap_jax.regressors.resnet against a torch ResNet-50 with torchvision's module names.
 
 torchvision is not installed, so `torch_reference.ResNet50Trunk` re-creates torchvision's `resnet50`
 trunk (v1.5 Bottleneck, stride on the 3x3 conv) with the same attribute names, hence the same
@@ -24,7 +24,7 @@ import torch
 from torch_reference import ResNet50Trunk, numpy_state_dict, randomise
 
 from fmocap_jax.errors import CheckpointError, FmocapError
-from fmocap_jax.resnet import (
+from fmocap_jax.regressors.resnet import (
     fold_batch_norm,
     init_resnet50,
     resnet50_features,

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from jax.test_util import check_grads
 from smplx.lbs import batch_rodrigues
 
-from fmocap_jax.rotation import (
+from fmocap_jax.geometry.rotation import (
     axis_angle_to_matrix,
     matrix_to_axis_angle,
     matrix_to_rot6d,

@@ -12,7 +12,7 @@ from fmocap_jax.integration.smoothing import (
     smooth_rotations,
     smooth_sequence,
 )
-from fmocap_jax.rotation import axis_angle_to_matrix, matrix_to_axis_angle
+from fmocap_jax.geometry.rotation import axis_angle_to_matrix, matrix_to_axis_angle
 
 K = np.asarray(PAPER_SMOOTHING_KERNEL)
 seq = jax.jit(smooth_sequence)

@@ -1,4 +1,4 @@
-"""Tests of `fmocap_jax.smplx_io` (reading SMPL-X files) and `fmocap_jax.safe_pickle` (restricted unpickling).
+"""Tests of `fmocap_jax.body.smplx_io` (reading SMPL-X files) and `fmocap_jax.files.safe_pickle` (restricted unpickling).
 
 The random model files of `helpers.write_random_smplx` are also loaded by the reference `smplx` package, which
 checks that the fixture writer is faithful to the official format and that `split_shapedirs` follows smplx.
@@ -31,7 +31,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from fmocap_jax.errors import FmocapError, ModelFileError, UnsafePickleError
-from fmocap_jax.safe_pickle import (
+from fmocap_jax.files.safe_pickle import (
     DEFAULT_ALLOWED,
     CscMatrix,
     PickledArray,
@@ -39,8 +39,8 @@ from fmocap_jax.safe_pickle import (
     SafeUnpickler,
     safe_load_pickle,
 )
-from fmocap_jax.skeleton import PARENTS
-from fmocap_jax.smplx_io import (
+from fmocap_jax.body.skeleton import PARENTS
+from fmocap_jax.body.smplx_io import (
     OPTIONAL_KEYS,
     REQUIRED_KEYS,
     read_smplx_file,

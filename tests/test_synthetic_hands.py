@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from fmocap_jax.body_model import load_smplx
-from fmocap_jax.hand_model import HandParams, hand_forward, make_hand_model
-from fmocap_jax.preprocess import HAND_MARGIN
+from fmocap_jax.body.body_model import load_smplx
+from fmocap_jax.body.hand_model import HandParams, hand_forward, make_hand_model
+from fmocap_jax.regressors.preprocess import HAND_MARGIN
 from fmocap_jax.training.datasets.synthetic_hands import (
     SyntheticHandConfig,
     SyntheticHands,

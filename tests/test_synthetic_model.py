@@ -1,4 +1,4 @@
-"""The embedded synthetic SMPL-X model (`fmocap_jax.synthetic`): file layout, surface, rigging,
+"""The embedded synthetic SMPL-X model (`fmocap_jax.body.synthetic`): file layout, surface, rigging,
 keypoints, blend shapes, hand pose space, and that the reference `smplx` package loads and poses it."""
 
 from __future__ import annotations
@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fmocap_jax import synthetic as sm
-from fmocap_jax.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS, VERTEX_JOINT_IDS, VERTEX_JOINT_NAMES
+from fmocap_jax.body import synthetic as sm
+from fmocap_jax.body.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS, VERTEX_JOINT_IDS, VERTEX_JOINT_NAMES
 
 J = {name: i for i, name in enumerate(JOINT_NAMES)}
 VID = dict(zip(VERTEX_JOINT_NAMES, VERTEX_JOINT_IDS))

@@ -1,4 +1,4 @@
-"""`fmocap_jax.torch_checkpoint`: torch.save files read without torch, hostile ones refused.
+"""`fmocap_jax.files.torch_checkpoint`: torch.save files read without torch, hostile ones refused.
 
 torch is imported here only to write reference checkpoints and to check the arrays we read back.
 """
@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 torch = pytest.importorskip("torch")
 
 from fmocap_jax.errors import CheckpointError, FmocapError, UnsafePickleError  # noqa: E402
-from fmocap_jax.torch_checkpoint import (  # noqa: E402
+from fmocap_jax.files.torch_checkpoint import (  # noqa: E402
     TORCH_GLOBALS,
     flatten_state_dict,
     load_torch_checkpoint,
@@ -393,6 +393,6 @@ def test_corrupted_bytes_never_leak_other_errors(tmp_path, zip_format, flips):
 
 def test_loader_never_imports_torch(tmp_path):
     path = _save({"w": torch.arange(3.0)}, tmp_path / "w.pt", True)
-    code = ("import sys; from fmocap_jax.torch_checkpoint import load_torch_checkpoint as L; "
+    code = ("import sys; from fmocap_jax.files.torch_checkpoint import load_torch_checkpoint as L; "
             f"assert L({path!r})['w'].tolist() == [0.0, 1.0, 2.0]; assert 'torch' not in sys.modules")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=os.path.dirname(os.path.dirname(__file__)))

@@ -1,4 +1,4 @@
-"""Evaluation of the hand benchmarks (STB, RHD, MPII+NZSL, FreiHAND): metrics on numpy results."""
+"""Evaluation of the hand benchmarks (paper section 4.3: STB, RHD, MPII+NZSL, FreiHAND): metrics on numpy results."""
 
 from .metrics import ALIGNMENTS as ALIGNMENTS
 from .metrics import align as align

@@ -17,7 +17,7 @@ Protocols (facts from `frankmocap-conventions.md` section 5; the code here is ou
 - **FreiHAND**: per-sample similarity (Procrustes) alignment, PA-MPJPE / PA-MPVPE, AUC over
   `linspace(0, 50, 100)` mm, F@5 / F@15 mm (`freihand_benchmark`).
 
-Joint order: the defaults assume **OpenPose hand order** (`fmocap_jax.skeleton`'s
+Joint order: the defaults assume **OpenPose hand order** (`fmocap_jax.body.skeleton`'s
 `*_HAND_OPENPOSE_JOINTS`, `integration.keypoints`' hand rows): 0 wrist, 1-4 thumb1-4 (CMC, MCP, IP,
 tip), 5-8 index1-4 (MCP, PIP, DIP, tip), 9-12 middle1-4, 13-16 ring1-4, 17-20 pinky1-4. So the wrist is
 0, the middle MCP 9 and the middle PIP 10. Other orders pass their indices; `RHD_ORDER` holds RHD's

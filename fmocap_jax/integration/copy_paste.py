@@ -25,10 +25,10 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Bool, Float
 
-from .. import skeleton
-from ..body_model import SmplxModel, SmplxParams
-from ..regressor_outputs import BodyPrediction, HandPrediction, body_prediction_to_smplx
-from ..rotation import axis_angle_to_matrix, matrix_to_axis_angle
+from ..body import skeleton
+from ..body.body_model import SmplxModel, SmplxParams
+from ..regressors.outputs import BodyPrediction, HandPrediction, body_prediction_to_smplx
+from ..geometry.rotation import axis_angle_to_matrix, matrix_to_axis_angle
 from .wrist import wrist_global_to_local
 
 __all__ = ["WholeBody", "copy_and_paste"]

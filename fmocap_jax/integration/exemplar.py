@@ -24,9 +24,9 @@ import jax.numpy as jnp
 import optax
 from jaxtyping import Array, Bool, Float
 
-from ..body_model import SmplxModel
-from ..regressor_outputs import BodyPrediction, HandPrediction
-from ..regressors import BodyRegressor, body_regressor_single
+from ..body.body_model import SmplxModel
+from ..regressors.outputs import BodyPrediction, HandPrediction
+from ..regressors.frankmocap import BodyRegressor, body_regressor_single
 from .copy_paste import WholeBody, copy_and_paste
 from .keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
 from .objective import FitWeights, KeypointObservation, as_weight, keypoint_residuals

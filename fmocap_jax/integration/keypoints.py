@@ -19,7 +19,7 @@ import dataclasses
 
 import numpy as np
 
-from .. import skeleton
+from ..body import skeleton
 
 __all__ = ["KEYPOINT_PARTS", "KeypointSet", "MEDIAPIPE_HOLISTIC", "OPENPOSE_BODY25_HANDS", "keypoint_set"]
 

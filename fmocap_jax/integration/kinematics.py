@@ -36,9 +36,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .. import skeleton
-from ..body_model import SmplxModel, blend_shapes, pose_correctives, pose_features, rest_joints, rigid_transform, skin
-from ..rotation import axis_angle_to_matrix
+from ..body import skeleton
+from ..body.body_model import SmplxModel, blend_shapes, pose_correctives, pose_features, rest_joints, rigid_transform, skin
+from ..geometry.rotation import axis_angle_to_matrix
 
 __all__ = ["KeypointTangents", "fitting_keypoints", "keypoints_3d", "keypoints_jvp"]
 

@@ -43,9 +43,9 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .. import skeleton
-from ..body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
-from ..camera import CropInfo, image_to_crop, project_body_weak_perspective
+from ..body import skeleton
+from ..body.body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
+from ..geometry.camera import CropInfo, image_to_crop, project_body_weak_perspective
 from .keypoints import KeypointSet
 from .kinematics import fitting_keypoints
 

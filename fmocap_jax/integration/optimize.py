@@ -43,10 +43,10 @@ import optimistix as optx
 from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, Bool, Float, Int
 
-from .. import skeleton
-from ..body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
-from ..regressor_outputs import BodyPrediction, HandPrediction
-from ..rotation import skew
+from ..body import skeleton
+from ..body.body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
+from ..regressors.outputs import BodyPrediction, HandPrediction
+from ..geometry.rotation import skew
 from .copy_paste import WholeBody, copy_and_paste
 from .keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
 from .kinematics import keypoints_3d, keypoints_jvp

@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ..rotation import axis_angle_to_matrix, matrix_to_axis_angle
+from ..geometry.rotation import axis_angle_to_matrix, matrix_to_axis_angle
 from .copy_paste import WholeBody
 
 __all__ = [

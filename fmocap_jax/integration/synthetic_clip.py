@@ -17,12 +17,12 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Bool, Float
 
-from .. import skeleton
-from ..body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
-from ..camera import CropInfo, crop_to_image, project_body_weak_perspective
-from ..hand_model import HandParams
-from ..regressor_outputs import BodyPrediction, HandPrediction
-from ..rotation import axis_angle_to_matrix, matrix_to_axis_angle, perturb_rotations
+from ..body import skeleton
+from ..body.body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
+from ..geometry.camera import CropInfo, crop_to_image, project_body_weak_perspective
+from ..body.hand_model import HandParams
+from ..regressors.outputs import BodyPrediction, HandPrediction
+from ..geometry.rotation import axis_angle_to_matrix, matrix_to_axis_angle, perturb_rotations
 from .copy_paste import WholeBody
 from .keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
 from .kinematics import keypoints_3d

@@ -32,9 +32,9 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .. import skeleton
-from ..body_model import SmplxParams
-from ..rotation import axis_angle_to_matrix
+from ..body import skeleton
+from ..body.body_model import SmplxParams
+from ..geometry.rotation import axis_angle_to_matrix
 
 __all__ = ["HAND_ORDER", "body_rotmats", "wrist_global_rotmats", "wrist_global_to_local", "wrist_local_to_global",
            "wrist_parent_global"]

@@ -17,8 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import skeleton
-from ..body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
+from ..body import skeleton
+from ..body.body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
 from ..integration.keypoints import OPENPOSE_BODY25_HANDS
 from ..integration.kinematics import keypoints_3d
 from .records import PARAM_FIELDS

@@ -36,12 +36,12 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .. import skeleton
-from ..atomic_files import atomic_write
-from ..body_model import SmplxModel, SmplxParams, load_smplx, smplx_forward
-from ..camera import CropInfo, body_camera_to_image, project_body_weak_perspective_3d
+from ..body import skeleton
+from ..files.atomic_files import atomic_write
+from ..body.body_model import SmplxModel, SmplxParams, load_smplx, smplx_forward
+from ..geometry.camera import CropInfo, body_camera_to_image, project_body_weak_perspective_3d
 from ..integration.keypoints import OPENPOSE_BODY25_HANDS
-from ..render import render_mesh
+from ..geometry.render import render_mesh
 from .openpose import write_openpose_frame
 from .overlay import FrameWriter
 

@@ -26,16 +26,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import skeleton
-from ..atomic_files import atomic_write, atomic_write_bytes, atomic_write_json
-from ..body_model import SmplxModel, SmplxParams, smplx_forward, smplx_joints
-from ..camera import CropInfo, body_camera_to_image
+from ..body import skeleton
+from ..files.atomic_files import atomic_write, atomic_write_bytes, atomic_write_json
+from ..body.body_model import SmplxModel, SmplxParams, smplx_forward, smplx_joints
+from ..geometry.camera import CropInfo, body_camera_to_image
 from ..integration.copy_paste import WholeBody
 from ..integration.keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
 from ..integration.smoothing import smooth_whole_body
 from ..integration.wrist import wrist_global_rotmats
-from ..mesh_export import write_glb, write_obj
-from ..rotation import axis_angle_to_matrix, matrix_to_axis_angle
+from ..files.mesh_export import write_glb, write_obj
+from ..geometry.rotation import axis_angle_to_matrix, matrix_to_axis_angle
 from .detection import Detection
 from .records import PARAM_FIELDS, FrameRecord, read_frame_record, record_path
 from .tracking import link_tracks
@@ -209,7 +209,7 @@ def finalize_run(out: Path, model: SmplxModel, input_path: Path, options, mode: 
         files = {"motion": path.name}
         written.append(path)
         if "bvh" in options.exports:
-            from ..bvh import write_bvh
+            from ..body.bvh import write_bvh
 
             bvh = out / "tracks" / f"track_{t:03d}.bvh"
             write_bvh(bvh, model, _upright_params(track), fps, _root_translation(track, joints))

@@ -23,7 +23,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-from ..body_model import SmplxModel, full_pose, shape_coefficients
+from ..body.body_model import SmplxModel, full_pose, shape_coefficients
 from ..integration.copy_paste import WholeBody, copy_and_paste
 from ..integration.keypoints import KeypointSet
 from ..integration.kinematics import keypoints_3d

@@ -29,16 +29,16 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-from .. import skeleton
-from ..body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
-from ..camera import CropInfo
-from ..hand_model import HandParams
+from ..body import skeleton
+from ..body.body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
+from ..geometry.camera import CropInfo
+from ..body.hand_model import HandParams
 from ..integration.keypoints import KeypointSet
 from ..integration.kinematics import keypoints_3d
-from ..preprocess import body_crop, hand_crop, unflip_left_hand_output
-from ..regressor_outputs import (BodyPrediction, HandPrediction, body_prediction_joints_image,
+from ..regressors.preprocess import body_crop, hand_crop, unflip_left_hand_output
+from ..regressors.outputs import (BodyPrediction, HandPrediction, body_prediction_joints_image,
                                  hand_prediction_from_vector)
-from ..regressors import BodyRegressor, HandRegressor, body_regressor, hand_regressor
+from ..regressors.frankmocap import BodyRegressor, HandRegressor, body_regressor, hand_regressor
 from .detection import Detection, hand_box_from_points
 from .sources import Frame
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic_files import atomic_write_json
+from ..files.atomic_files import atomic_write_json
 from ..errors import FmocapError
 from ..integration.keypoints import OPENPOSE_BODY25_HANDS
 from .detection import Detection, detection_from_keypoints

@@ -20,9 +20,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from ..atomic_files import OutputWriteError
-from ..mesh_export import write_png
-from ..render import DEFAULT_COLOR, VIEW_BACKGROUND, render_mesh
+from ..files.atomic_files import OutputWriteError
+from ..files.mesh_export import write_png
+from ..geometry.render import DEFAULT_COLOR, VIEW_BACKGROUND, render_mesh
 
 __all__ = ["FRAME_KINDS", "SIDE_VIEW_MARGIN", "FrameWriter", "overlay_frame", "side_view_vertices"]
 

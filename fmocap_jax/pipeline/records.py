@@ -15,8 +15,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..atomic_files import atomic_write
-from ..body_model import SmplxParams
+from ..files.atomic_files import atomic_write
+from ..body.body_model import SmplxParams
 
 __all__ = ["FrameRecord", "PARAM_FIELDS", "read_frame_record", "record_path", "write_frame_record"]
 

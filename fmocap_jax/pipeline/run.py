@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic_files import atomic_write_json
-from ..body_model import SmplxModel, SmplxParams, load_smplx
+from ..files.atomic_files import atomic_write_json
+from ..body.body_model import SmplxModel, SmplxParams, load_smplx
 from ..errors import FmocapError
 from ..integration.keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
 from ..integration.optimize import FitConfig
@@ -165,7 +165,7 @@ class _Progress:
 
 
 def _load_regressors(options: RunOptions, model: SmplxModel) -> NetworkRegressors:
-    from ..regressors import load_frankmocap_body, load_frankmocap_hand
+    from ..regressors.frankmocap import load_frankmocap_body, load_frankmocap_hand
 
     body = load_frankmocap_body(options.body_checkpoint) if options.body_checkpoint is not None else None
     hand = (load_frankmocap_hand(options.hand_checkpoint, options.hand_mean)

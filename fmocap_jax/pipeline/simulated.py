@@ -25,14 +25,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import skeleton
-from ..body_model import SmplxParams
-from ..camera import CropInfo, body_camera_for_crop
-from ..hand_model import HandParams
+from ..body import skeleton
+from ..body.body_model import SmplxParams
+from ..geometry.camera import CropInfo, body_camera_for_crop
+from ..body.hand_model import HandParams
 from ..integration.wrist import HAND_ORDER, wrist_global_rotmats
-from ..preprocess import body_crop
-from ..regressor_outputs import BodyPrediction, HandPrediction
-from ..rotation import axis_angle_to_matrix, matrix_to_axis_angle, perturb_rotations
+from ..regressors.preprocess import body_crop
+from ..regressors.outputs import BodyPrediction, HandPrediction
+from ..geometry.rotation import axis_angle_to_matrix, matrix_to_axis_angle, perturb_rotations
 from .detection import Detection
 from .modules import PersonPrediction, mean_hand_prediction
 from .sources import Frame

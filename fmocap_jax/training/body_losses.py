@@ -1,6 +1,6 @@
 """The body module's fine-tuning losses: SPIN's, with our SMPL-X (paper section 4.1; issue 6, section 6).
 
-The paper fine-tunes SPIN's HMR (`regressors.BodyRegressor`) with SMPL-X as the body model. The losses
+The paper fine-tunes SPIN's HMR (`regressors.frankmocap.BodyRegressor`) with SMPL-X as the body model. The losses
 are SPIN's (`nkolot/SPIN: train/trainer.py`, `Trainer.train_step` and its `keypoint_loss`,
 `keypoint_3d_loss`, `smpl_losses`), evaluated on our SMPL-X posed by the predicted rotations:
 
@@ -43,7 +43,7 @@ SMPL-X's pelvis and hip joints; loaders of real data may lower their confidence
 
 **Frames.** 3D points are in the crop's camera frame (x right, y down, z away from the camera,
 metres): SMPL-X posed with the network's root rotation, which includes the half turn about x that
-makes the model (y up) upright in the image (`regressors.body_init_pose`). No translation: the
+makes the model (y up) upright in the image (`regressors.frankmocap.body_init_pose`). No translation: the
 weak-perspective camera absorbs it.
 
 Everything is written for one example and batched with `jax.vmap`; `body_loss` runs the network in
@@ -68,13 +68,13 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .. import skeleton
-from ..body_model import SmplxModel, blend_shapes, pose_correctives, pose_features, rest_joints, rigid_transform, skin
+from ..body import skeleton
+from ..body.body_model import SmplxModel, blend_shapes, pose_correctives, pose_features, rest_joints, rigid_transform, skin
 from ..integration.keypoints import OPENPOSE_BODY25_HANDS
-from ..preprocess import body_network_input
-from ..regressor_outputs import BodyPrediction, fit_betas
-from ..regressors import BodyRegressor, body_regressor_train_single
-from ..rotation import axis_angle_to_matrix
+from ..regressors.preprocess import body_network_input
+from ..regressors.outputs import BodyPrediction, fit_betas
+from ..regressors.frankmocap import BodyRegressor, body_regressor_train_single
+from ..geometry.rotation import axis_angle_to_matrix
 from .masks import masked_mean
 
 __all__ = [

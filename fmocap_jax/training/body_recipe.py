@@ -23,9 +23,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..body_model import SmplxModel
+from ..body.body_model import SmplxModel
 from ..evaluation import pa_mpjpe
-from ..regressors import body_regressor, init_body_regressor, load_frankmocap_body, save_regressor
+from ..regressors.frankmocap import body_regressor, init_body_regressor, load_frankmocap_body, save_regressor
 from .body_losses import (BodyLossWeights, BodySample, body_keypoints_3d, body_loss, body_training_batch,
                           hip_centred, normalised_body_projection)
 from .runner import RunConfig, run_training

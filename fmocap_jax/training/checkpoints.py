@@ -23,7 +23,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from ..atomic_files import atomic_write
+from ..files.atomic_files import atomic_write
 from ..errors import TrainingStateError
 
 __all__ = ["CHECKPOINT_FORMAT", "config_fingerprint", "load_checkpoint", "save_checkpoint"]

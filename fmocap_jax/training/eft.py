@@ -59,7 +59,7 @@ from typing import Any, NamedTuple
 import cv2
 import numpy as np
 
-from ..camera import CropInfo
+from ..geometry.camera import CropInfo
 from ..errors import DatasetError
 from .body_losses import (BODY_KEYPOINT_NAMES, BODY_KEYPOINT_WEIGHTS, NUM_BODY_KEYPOINTS, NUM_SUPERVISED_ROTATIONS,
                           BodySample)

@@ -22,8 +22,8 @@ import os
 from pathlib import Path
 from typing import Any
 
-from ..body_model import load_smplx
-from ..synthetic import default_model_path
+from ..body.body_model import load_smplx
+from ..body.synthetic import default_model_path
 from .body_recipe import BodyTrainConfig, open_body_dataset, train_body
 from .datasets import open_hand_dataset, open_hand_eval_samples
 from .hand_recipe import HandTrainConfig, train_hand

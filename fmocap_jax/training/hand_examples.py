@@ -23,7 +23,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..preprocess import hand_network_input, hand_square_crop
+from ..regressors.preprocess import hand_network_input, hand_square_crop
 from .augment import NO_AUGMENTATION, Augmentation, augment
 from .hand_losses import HandExample
 from .hand_preprocess import mirror_sample_to_right, rescale_to_knuckle

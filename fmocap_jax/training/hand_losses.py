@@ -32,11 +32,11 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from ..body_model import SmplxModel
-from ..camera import project_hand_weak_perspective
-from ..hand_model import HandModel, hand_joints
-from ..regressor_outputs import fit_betas, hand_prediction_from_vector
-from ..regressors import HandRegressor, hand_regressor_train_single
+from ..body.body_model import SmplxModel
+from ..geometry.camera import project_hand_weak_perspective
+from ..body.hand_model import HandModel, hand_joints
+from ..regressors.outputs import fit_betas, hand_prediction_from_vector
+from ..regressors.frankmocap import HandRegressor, hand_regressor_train_single
 from .masks import masked_mean
 
 __all__ = ["HandExample", "HandLossWeights", "combine_hand_terms", "hand_loss", "hand_loss_terms"]

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..evaluation.metrics import OPENPOSE_MIDDLE_MCP, OPENPOSE_MIDDLE_PIP, OPENPOSE_WRIST
-from ..hand_model import MIRROR_AXIS_ANGLE_SIGNS, HandParams, hand_joints
+from ..body.hand_model import MIRROR_AXIS_ANGLE_SIGNS, HandParams, hand_joints
 from .samples import NUM_HAND_KEYPOINTS, HandSample
 
 __all__ = [

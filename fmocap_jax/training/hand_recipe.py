@@ -3,7 +3,7 @@
 `HandTrainConfig` is one experiment (datasets and their sampling weights, augmentation switches,
 shape on/off, resolution, optimiser, schedule); `train_hand(config, run_dir, ...)` runs it with
 `runner.run_training` (the folder's files, resuming, interruption: see there) and adds
-`run_dir/hand_regressor.npz`, the trained network (`regressors.save_regressor`; the pipeline loads it).
+`run_dir/hand_regressor.npz`, the trained network (`regressors.frankmocap.save_regressor`; the pipeline loads it).
 `evaluate_hand_network` is the held-out evaluation, used during training and by `eval_hand.py`.
 """
 
@@ -19,13 +19,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..body_model import SmplxModel
-from ..camera import project_hand_weak_perspective
+from ..body.body_model import SmplxModel
+from ..geometry.camera import project_hand_weak_perspective
 from ..evaluation import hand_benchmark_2d, hand_benchmark_3d
-from ..hand_model import HandModel, hand_joints, make_hand_model
-from ..regressor_outputs import fit_betas, hand_prediction_from_vector
-from ..preprocess import hand_network_input
-from ..regressors import HandRegressor, hand_regressor, init_hand_regressor, save_regressor
+from ..body.hand_model import HandModel, hand_joints, make_hand_model
+from ..regressors.outputs import fit_betas, hand_prediction_from_vector
+from ..regressors.preprocess import hand_network_input
+from ..regressors.frankmocap import HandRegressor, hand_regressor, init_hand_regressor, save_regressor
 from .augment import TABLE4_AUGMENTATIONS
 from .hand_examples import HandReference, prepare_hand_example, square_crop, stack_examples
 from .hand_losses import HandLossWeights, hand_loss

@@ -36,7 +36,7 @@ import numpy as np
 import optax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ..resnet import update_running_stats
+from ..regressors.resnet import update_running_stats
 
 __all__ = [
     "DATA_AXIS",

@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 from typing import IO
 
-from ..atomic_files import atomic_write_text
+from ..files.atomic_files import atomic_write_text
 
 __all__ = ["CsvLog", "JsonlLog", "ProgressBar"]
 

@@ -29,7 +29,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..atomic_files import atomic_write_json
+from ..files.atomic_files import atomic_write_json
 from ..errors import TrainingStateError
 from .checkpoints import config_fingerprint, load_checkpoint, save_checkpoint
 from .loop import OptimizerConfig, init_train_state, make_mesh, make_optimizer, make_train_step, replicate, shard_batch

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 
 from ...errors import DatasetError
-from ...safe_pickle import MALFORMED_PICKLE_ERRORS, safe_load_pickle
+from ...files.safe_pickle import MALFORMED_PICKLE_ERRORS, safe_load_pickle
 
 __all__ = ["dataset_index", "numeric_array", "read_image_bgr", "read_json", "read_pickle", "require_dir", "require_file"]
 

@@ -44,12 +44,12 @@ import math
 import jax
 import numpy as np
 
-from ...body_model import SmplxModel, SmplxParams, smplx_forward
-from ...camera import CropInfo, body_camera_for_crop, project_body_weak_perspective_3d
-from ...preprocess import BODY_RESCALE
-from ...render import render_mesh
-from ...rotation import axis_angle_to_matrix, matrix_to_axis_angle
-from ...skeleton import JOINT_NAMES
+from ...body.body_model import SmplxModel, SmplxParams, smplx_forward
+from ...geometry.camera import CropInfo, body_camera_for_crop, project_body_weak_perspective_3d
+from ...regressors.preprocess import BODY_RESCALE
+from ...geometry.render import render_mesh
+from ...geometry.rotation import axis_angle_to_matrix, matrix_to_axis_angle
+from ...body.skeleton import JOINT_NAMES
 from ..body_losses import BODY_KEYPOINT_JOINT_IDS, NUM_SUPERVISED_ROTATIONS, BodySample
 from ._io import dataset_index
 

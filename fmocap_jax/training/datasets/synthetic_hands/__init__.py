@@ -78,8 +78,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ....body_model import SmplxModel
-from ....hand_model import HandModel, make_hand_model
+from ....body.body_model import SmplxModel
+from ....body.hand_model import HandModel, make_hand_model
 from ...samples import HAND_SIDES, NUM_HAND_KEYPOINTS, HandSample
 from .._io import dataset_index
 

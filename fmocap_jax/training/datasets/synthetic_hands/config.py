@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 
-from ....preprocess import HAND_MARGIN
+from ....regressors.preprocess import HAND_MARGIN
 
 
 

@@ -8,8 +8,8 @@ import cv2
 import jax.numpy as jnp
 import numpy as np
 
-from ....body_model import SmplxModel
-from ....render import rasterize
+from ....body.body_model import SmplxModel
+from ....geometry.render import rasterize
 from ...samples import NUM_HAND_KEYPOINTS, HandSample
 
 from .config import _MIN_DEPTH_M, DATASET_NAME, SyntheticHandConfig

@@ -9,8 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .... import skeleton
-from ....body_model import (
+from ....body import skeleton
+from ....body.body_model import (
     SmplxModel,
     SmplxParams,
     blend_shapes,
@@ -23,8 +23,8 @@ from ....body_model import (
     skin,
     smplx_joints,
 )
-from ....hand_model import HandModel, local_faces
-from ....rotation import axis_angle_to_matrix
+from ....body.hand_model import HandModel, local_faces
+from ....geometry.rotation import axis_angle_to_matrix
 from ...samples import NUM_HAND_KEYPOINTS
 
 from .config import _ARM_JOINTS

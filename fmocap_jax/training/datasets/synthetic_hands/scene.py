@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from ....hand_model import MIRROR_AXIS_ANGLE_SIGNS
+from ....body.hand_model import MIRROR_AXIS_ANGLE_SIGNS
 
 from .config import _MAX_ORIENTATION_DRAWS, _SPREAD_SIGN, _STREAMS, _THUMB, SyntheticHandConfig
 from .rig import RestHandAxes, _unit

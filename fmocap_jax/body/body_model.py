@@ -38,8 +38,8 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from . import skeleton
-from .errors import ModelFileError
-from .rotation import axis_angle_to_matrix
+from ..errors import ModelFileError
+from ..geometry.rotation import axis_angle_to_matrix
 from .smplx_io import read_smplx_file, split_shapedirs
 from .synthetic import default_model_path
 

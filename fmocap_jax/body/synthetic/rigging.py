@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fmocap_jax.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS, VERTEX_JOINT_IDS, VERTEX_JOINT_NAMES
+from fmocap_jax.body.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS, VERTEX_JOINT_IDS, VERTEX_JOINT_NAMES
 
 from ._common import FINGERS, MIRROR_JOINTS, J, face_areas, half_edges, mean_edge_lengths, segment_offset
 from .design import Design

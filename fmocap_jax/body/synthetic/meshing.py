@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fmocap_jax.skeleton import JOINT_NAMES
+from fmocap_jax.body.skeleton import JOINT_NAMES
 
 from ._common import FINGERS, J, face_areas, half_edges, mean_edge_lengths, mirror_points, vertex_normals
 from .design import Design

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fmocap_jax.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS
+from fmocap_jax.body.skeleton import JOINT_NAMES, NUM_JOINTS, PARENTS
 
 from ._common import FINGERS, J, mirror_joint, mirror_points
 from .implicit import Node, box, cone, ellipsoid

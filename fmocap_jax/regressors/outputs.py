@@ -28,10 +28,10 @@ import jax
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .body_model import SmplxModel, SmplxParams, smplx_joints
-from .camera import CropInfo, crop_to_image, project_body_weak_perspective, project_hand_weak_perspective_3d
-from .hand_model import HandModel, HandParams, hand_forward, hand_params_from_vector
-from .rotation import matrix_to_axis_angle
+from ..body.body_model import SmplxModel, SmplxParams, smplx_joints
+from ..geometry.camera import CropInfo, crop_to_image, project_body_weak_perspective, project_hand_weak_perspective_3d
+from ..body.hand_model import HandModel, HandParams, hand_forward, hand_params_from_vector
+from ..geometry.rotation import matrix_to_axis_angle
 
 __all__ = [
     "BodyPrediction",

@@ -20,8 +20,8 @@ from typing import Literal, NamedTuple
 import numpy as np
 
 from fmocap_jax.errors import ModelFileError
-from fmocap_jax.safe_pickle import MALFORMED_PICKLE_ERRORS, PickledSparseMatrix, safe_load_pickle
-from fmocap_jax.skeleton import NUM_JOINTS, NUM_LANDMARKS, NUM_POSE_BASIS, PARENTS
+from fmocap_jax.files.safe_pickle import MALFORMED_PICKLE_ERRORS, PickledSparseMatrix, safe_load_pickle
+from fmocap_jax.body.skeleton import NUM_JOINTS, NUM_LANDMARKS, NUM_POSE_BASIS, PARENTS
 
 __all__ = [
     "EXPRESSION_SPACE_DIM",

@@ -29,14 +29,14 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .atomic_files import atomic_write_json
-from .body_model import load_smplx
-from .pipeline.demo_clip import write_demo_clip
-from .pipeline.accuracy import track_accuracy
-from .pipeline.exports import read_track
-from .pipeline.modules import NetworkRegressors
-from .pipeline.run import RunOptions, run_pipeline
-from .pipeline.simulated import SimulatedRegressors
+from ..files.atomic_files import atomic_write_json
+from ..body.body_model import load_smplx
+from .demo_clip import write_demo_clip
+from .accuracy import track_accuracy
+from .exports import read_track
+from .modules import NetworkRegressors
+from .run import RunOptions, run_pipeline
+from .simulated import SimulatedRegressors
 
 __all__ = ["DEMO_FRAMES", "DemoRow", "run_demo"]
 

@@ -48,7 +48,7 @@ import tempfile
 
 import numpy as np
 
-from fmocap_jax.skeleton import NUM_JOINTS, NUM_POSE_BASIS, PARENTS
+from fmocap_jax.body.skeleton import NUM_JOINTS, NUM_POSE_BASIS, PARENTS
 
 from ._common import mirror_points
 from .blendshapes import expression_directions, hand_pose_space, landmarks, mirror_hand_pose, shape_directions

@@ -40,8 +40,8 @@ from jaxtyping import Array, Float, Int
 
 from . import skeleton
 from .body_model import SmplxModel, SmplxParams, smplx_forward, smplx_joints
-from .errors import ModelFileError
-from .safe_pickle import MALFORMED_PICKLE_ERRORS, safe_load_pickle
+from ..errors import ModelFileError
+from ..files.safe_pickle import MALFORMED_PICKLE_ERRORS, safe_load_pickle
 
 HAND_SIDES = ("right", "left")
 

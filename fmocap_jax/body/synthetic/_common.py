@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fmocap_jax.skeleton import JOINT_NAMES, NUM_JOINTS
+from fmocap_jax.body.skeleton import JOINT_NAMES, NUM_JOINTS
 
 J = {name: i for i, name in enumerate(JOINT_NAMES)}
 """Joint index by name."""

@@ -9,7 +9,7 @@ import secrets
 from collections.abc import Callable
 from pathlib import Path
 
-from .errors import FmocapError
+from ..errors import FmocapError
 
 __all__ = ["OutputWriteError", "atomic_write", "atomic_write_bytes", "atomic_write_json", "atomic_write_text"]
 

@@ -59,7 +59,7 @@ def write_glb(
         vertices: (V, 3) float positions (glTF expects metres, y up).
         faces: (F, 3) int vertex indices.
         color: None for no colour, or vertex colours as floats in 0..1 in **RGB(A)** order (the
-            glTF convention, unlike the BGR of `fmocap_jax.render`): (3,) or (4,) for one colour
+            glTF convention, unlike the BGR of `fmocap_jax.geometry.render`): (3,) or (4,) for one colour
             for every vertex, or (V, 3) / (V, 4) per vertex.
 
     Raises:

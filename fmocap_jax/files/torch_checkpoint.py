@@ -47,7 +47,7 @@ from typing import IO, Any
 import numpy as np
 
 from fmocap_jax.errors import CheckpointError, UnsafePickleError
-from fmocap_jax.safe_pickle import (
+from fmocap_jax.files.safe_pickle import (
     MALFORMED_PICKLE_ERRORS,
     NUMPY_GLOBALS,
     PY3_BYTES_GLOBALS,

@@ -45,7 +45,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .errors import CheckpointError
+from ..errors import CheckpointError
 
 BN_EPS = 1e-5
 LAYERS = (3, 4, 6, 3)

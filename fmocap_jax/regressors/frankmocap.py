@@ -1,6 +1,6 @@
 """FrankMocap's two regression networks as pure JAX functions: the hand module and the body module.
 
-Both are a ResNet-50 trunk (`fmocap_jax.resnet`) followed by iterative error feedback (paper section
+Both are a ResNet-50 trunk (`fmocap_jax.regressors.resnet`) followed by iterative error feedback (paper section
 3.2-3.3; `frankmocap-conventions.md` 2.2 and 2.4):
 
 * **Hand** (`HandRegressor`, FrankMocap's `H3DWEncoder`): a 224x224 **BGR** crop normalised as
@@ -68,11 +68,11 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .atomic_files import atomic_write
-from .errors import CheckpointError
+from ..files.atomic_files import atomic_write
+from ..errors import CheckpointError
 from .resnet import init_resnet50, resnet50_features, resnet50_params_from_state_dict, resnet50_trunk_train
-from .rotation import matrix_to_rot6d, rot6d_to_matrix
-from .torch_checkpoint import flatten_state_dict, load_torch_checkpoint, state_dict_from_checkpoint, strip_prefix
+from ..geometry.rotation import matrix_to_rot6d, rot6d_to_matrix
+from ..files.torch_checkpoint import flatten_state_dict, load_torch_checkpoint, state_dict_from_checkpoint, strip_prefix
 
 __all__ = [
     "BODY_INIT_CAM",
@@ -637,7 +637,7 @@ def load_frankmocap_hand(
         return _load_npz(path, "hand")
     if mean_params_path is None:
         raise CheckpointError(f"{path}: loading a FrankMocap hand checkpoint needs mean_mano_params.pkl")
-    from .safe_pickle import MALFORMED_PICKLE_ERRORS, safe_load_pickle
+    from ..files.safe_pickle import MALFORMED_PICKLE_ERRORS, safe_load_pickle
 
     try:
         mean = safe_load_pickle(mean_params_path)

@@ -43,10 +43,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import skeleton
-from .atomic_files import atomic_write_text
+from ..files.atomic_files import atomic_write_text
 from .body_model import SmplxModel, SmplxParams, full_pose, rest_joints
-from .errors import FmocapError
-from .rotation import axis_angle_to_matrix
+from ..errors import FmocapError
+from ..geometry.rotation import axis_angle_to_matrix
 
 __all__ = ["BvhFileError", "BvhMotion", "bvh_joint_positions", "read_bvh", "write_bvh"]
 

@@ -43,8 +43,8 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
-from .camera import MIRROR_CAMERA_SIGNS, CropInfo
-from .hand_model import HAND_VECTOR_SIZE, MIRROR_AXIS_ANGLE_SIGNS, NUM_HAND_BETAS
+from ..geometry.camera import MIRROR_CAMERA_SIGNS, CropInfo
+from ..body.hand_model import HAND_VECTOR_SIZE, MIRROR_AXIS_ANGLE_SIGNS, NUM_HAND_BETAS
 
 __all__ = [
     "BODY_MIN_CROP",
