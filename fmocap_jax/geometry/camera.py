@@ -25,6 +25,7 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 CROP_SIZE = 224
@@ -32,6 +33,13 @@ CROP_SIZE = 224
 
 SPIN_FOCAL_LENGTH = 5000.0
 """The focal length (pixels, for a CROP_SIZE image) SPIN uses to turn its camera into a translation."""
+
+UPRIGHT = np.diag([1.0, -1.0, -1.0])
+"""The half turn about x between the model frame (y up, facing +z) and the image frame (x right, y down,
+looking along +z): `UPRIGHT @ R` turns a model-frame rotation `R` into the image frame, and back (it is
+its own inverse). The mean pose faces the camera with `global_orient` = this rotation (angle pi about
+x). float64, read-only."""
+UPRIGHT.setflags(write=False)
 
 
 class CropInfo(NamedTuple):

@@ -29,7 +29,7 @@ import numpy as np
 from ..body import skeleton
 from ..files.atomic_files import atomic_write, atomic_write_bytes, atomic_write_json
 from ..body.body_model import SmplxModel, SmplxParams, smplx_forward, smplx_joints
-from ..geometry.camera import CropInfo, body_camera_to_image
+from ..geometry.camera import UPRIGHT as _UPRIGHT, CropInfo, body_camera_to_image
 from ..integration.copy_paste import WholeBody
 from ..integration.keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
 from ..integration.smoothing import smooth_whole_body
@@ -44,7 +44,6 @@ __all__ = ["DEFAULT_FPS", "finalize_run", "read_track"]
 
 DEFAULT_FPS = 30.0
 """Frame rate assumed for image folders (BVH frame time, rendered video)."""
-_UPRIGHT = np.diag([1.0, -1.0, -1.0])  # image frame (y down) <-> model frame (y up): a half turn about x
 _BATCH = 16
 
 

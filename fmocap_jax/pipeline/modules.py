@@ -31,7 +31,7 @@ import numpy as np
 
 from ..body import skeleton
 from ..body.body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
-from ..geometry.camera import CropInfo
+from ..geometry.camera import UPRIGHT as _UPRIGHT, CropInfo
 from ..body.hand_model import HandParams
 from ..integration.keypoints import KeypointSet
 from ..integration.kinematics import keypoints_3d
@@ -57,7 +57,6 @@ MEAN_BODY_CAMERA_PARTS = ("neck", "right_hip", "left_hip", "right_knee", "left_k
                           "left_ankle", "pelvis", "right_shoulder", "left_shoulder")
 """SMPL-X joints whose keypoints place the untrained body's camera (the arms are left out: the rest
 pose's arms are spread, the person's rarely are)."""
-_UPRIGHT = np.diag([1.0, -1.0, -1.0])  # model (y up) -> image (y down): a half turn about x
 
 
 class PersonPrediction(NamedTuple):
