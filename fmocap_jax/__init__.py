@@ -100,6 +100,8 @@ from .regressors.frankmocap import body_regressor as body_regressor
 from .regressors.frankmocap import BodyRegressor as BodyRegressor
 from .regressors.frankmocap import hand_regressor as hand_regressor
 from .regressors.frankmocap import HandRegressor as HandRegressor
+from .regressors.frankmocap import init_body_regressor as init_body_regressor
+from .regressors.frankmocap import init_hand_regressor as init_hand_regressor
 from .regressors.frankmocap import load_frankmocap_body as load_frankmocap_body
 from .regressors.frankmocap import load_frankmocap_hand as load_frankmocap_hand
 from .regressors.frankmocap import save_regressor as save_regressor

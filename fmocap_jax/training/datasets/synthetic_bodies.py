@@ -31,7 +31,7 @@ inside the crop, 0 outside), the 22 rotation matrices (SMPL-X joints 0-21, the r
 orientation), the 10 betas and the camera. Everything is exact: the loss of the true parameters is zero
 up to float rounding.
 
-Cost, measured on the shared 2-core CPU machine with the embedded model (11,282 vertices, 22,560 faces):
+Cost, measured on the shared 2-core CPU machine with the embedded model (11,301 vertices, 22,598 faces):
 35-50 ms a sample at 64-224 px (the size matters little), about 60% of it `render_mesh`, the rest the
 SMPL-X forward pass and the background; the first call also compiles the forward pass (~2 s). So a
 batch of 64 takes ~3 s on one core: fine for a smoke run, or pre-render a set once.
