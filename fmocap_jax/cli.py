@@ -49,7 +49,7 @@ def _run(args: argparse.Namespace) -> None:
         body_checkpoint=args.body_checkpoint, hand_checkpoint=args.hand_checkpoint, hand_mean=args.hand_mean,
         fast_hand_boxes=args.fast_hand_boxes, smooth=args.smooth, render=args.render, side_view=not args.no_side_view,
         exports=args.export, max_people=args.max_people, resume=args.resume, chunk=args.chunk,
-        hand_pose_dims=args.hand_pose_dims, progress=not args.quiet)
+        extra_joint_regressor=args.extra_joint_regressor, hand_pose_dims=args.hand_pose_dims, progress=not args.quiet)
     report = run_pipeline(args.input, args.out, options)
     s = report.seconds
     stages = ", ".join(f"{k} {v:.1f} s" for k, v in s.items())
@@ -103,6 +103,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-side-view", action="store_true", help="render without the side-view panel")
     run.add_argument("--export", type=_exports, default=(), metavar="LIST",
                      help="comma-separated: obj,glb (meshes per frame), bvh (per track), pkl (FrankMocap's layout)")
+    run.add_argument("--extra-joint-regressor", type=Path, default=None, metavar="NPY",
+                     help="FrankMocap's J_regressor_extra_smplx.npy (9 x vertices) for the pkl's 49 joints "
+                          "(default: our approximation from the model's own joint regressor)")
     run.add_argument("--max-people", type=int, default=None, help="at most this many people per frame (largest first)")
     run.add_argument("--resume", action="store_true", help="continue a stopped run in the same --out")
     run.add_argument("--chunk", type=int, default=8, help="frames processed together (default 8)")

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from fmocap_jax import load_smplx, smplx_joints
+from fmocap_jax.body import skeleton
 from fmocap_jax.body.body_model import SmplxParams
 from fmocap_jax.body.bvh import bvh_joint_positions, read_bvh
 from fmocap_jax.geometry.camera import CropInfo, body_camera_for_crop, body_camera_to_image
@@ -101,8 +102,15 @@ def test_resume_after_an_interruption_gives_the_uninterrupted_outputs(model, cli
     assert (_without_timings(json.loads((reference / "summary.json").read_text()))
             == _without_timings(json.loads((out / "summary.json").read_text())))
     assert (reference / "tracks" / "track_000.bvh").read_text() == (out / "tracks" / "track_000.bvh").read_text()
-    for name in ("pkl/clip_000000000006_prediction_result.pkl", "render/000006.png"):
+    for name in ("mocap/clip_000000000006.jpg", "render/000006.png"):
         assert (reference / name).read_bytes() == (out / name).read_bytes(), name
+    pickles = []
+    for folder in (reference, out):
+        with open(folder / "mocap" / "clip_000000000006_prediction_result.pkl", "rb") as f:
+            data = pickle.load(f)
+        assert data.pop("image_path") == str(folder / "mocap" / "clip_000000000006.jpg")  # each run's own frame
+        pickles.append(pickle.dumps(data))
+    assert pickles[0] == pickles[1]
 
 
 def test_smoothing_keeps_the_track_near_its_frames(model, clip, full_run, tmp_path):
@@ -161,7 +169,7 @@ def test_bvh_holds_the_tracks_skeleton_motion(model, full_run):
     motion = read_bvh(out / "tracks" / "track_000.bvh")
     assert motion.motion.shape[0] == NUM_FRAMES
     positions = bvh_joint_positions(motion) / 100.0  # centimetres -> metres
-    order = [motion.joint_names.index(name) for name in __import__("fmocap_jax").skeleton.JOINT_NAMES]
+    order = [motion.joint_names.index(name) for name in skeleton.JOINT_NAMES]
     # The BVH stands upright (y up): its joints are the model's joints turned a half turn about x
     # from the image frame, with the root moving as the pelvis moves in the image. Its one skeleton
     # has the track's mean shape (each frame's fit has its own betas).
@@ -177,18 +185,29 @@ def test_bvh_holds_the_tracks_skeleton_motion(model, full_run):
     np.testing.assert_allclose(bvh[:, 0, 1] - bvh[0, 0, 1], -(pelvis_px[:, 1] - pelvis_px[0, 1]) / ppm, atol=1e-4)
 
 
-def test_frankmocap_pickles_have_the_released_keys(full_run):
+def test_frankmocap_pickles_of_an_untrained_run(full_run):
+    """Without weights no network ran: the hand networks' keys are None (as FrankMocap writes for a
+    missing hand), the body's wrists are the fitted body's. (Every key against FrankMocap's:
+    `test_frankmocap_pkl.py`.)"""
     out, _ = full_run
-    with open(out / "pkl" / "clip_000000000003_prediction_result.pkl", "rb") as f:
+    with open(out / "mocap" / "clip_000000000003_prediction_result.pkl", "rb") as f:
         data = pickle.load(f)
     assert data["smpl_type"] == "smplx" and data["demo_type"] == "frank"
+    assert data["image_path"] == str(out / "mocap" / "clip_000000000003.jpg")
     assert len(data["body_bbox_list"]) == len(data["hand_bbox_list"]) == len(data["pred_output_list"]) == 1
     person = data["pred_output_list"][0]
     assert person["pred_body_pose"].shape == (1, 72) and person["pred_betas"].shape == (1, 10)
     assert person["pred_left_hand_pose"].shape == person["pred_right_hand_pose"].shape == (1, 45)
+    assert person["pred_body_joints_img"].shape == (49, 3)
     assert person["pred_lhand_joints_img"].shape == person["pred_rhand_joints_img"].shape == (21, 3)
+    np.testing.assert_array_equal(person["pred_body_pose"][0, 66:], 0.0)  # no body network: no palms
     for side in ("left", "right"):
-        assert person[f"{side}_hand_local_orient_body"].shape == (1, 3)
+        wrist = person["pred_body_pose"][0, 3 * (20 if side == "left" else 21):][:3]
+        np.testing.assert_array_equal(person[f"{side}_hand_local_orient_body"][0], wrist)
+        assert person[f"{side}_hand_global_orient_body"].shape == (1, 3)
+        for key in ("{}_hand_local_orient_hand", "{}_hand_global_orient_hand", "pred_{}_hand_betas", "{}_hand_camera",
+                    "{}_hand_bbox_scale_ratio", "{}_hand_bbox_top_left"):
+            assert person[key.format(side)] is None, key
     assert set(data["hand_bbox_list"][0]) == {"left_hand", "right_hand"}
 
 

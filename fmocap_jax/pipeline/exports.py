@@ -10,15 +10,14 @@
   with the track's first frame at the origin's height and metres from the camera's scale;
 * `--export obj,glb`: `meshes/{frame}_track{id:03d}.{obj,glb}`, in the BVH's frame (y up, metres,
   the root moved as the BVH moves it), for animation tools;
-* `--export pkl`: `pkl/{frame}_prediction_result.pkl`, FrankMocap's per-frame layout
-  (`pred_output_list`);
+* `--export pkl`: `mocap/{frame}_prediction_result.pkl`, FrankMocap's per-frame pickle
+  (`frankmocap_pkl.py`);
 * `summary.json`; `--render`: `render.mp4` or `render/{i:06d}.png`, the meshes over each frame
   and a side view.
 """
 
 from __future__ import annotations
 
-import pickle
 from collections import defaultdict
 from pathlib import Path
 
@@ -26,17 +25,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..body import skeleton
-from ..files.atomic_files import atomic_write, atomic_write_bytes, atomic_write_json
+from ..files.atomic_files import atomic_write, atomic_write_json
 from ..body.body_model import SmplxModel, SmplxParams, smplx_forward, smplx_joints
 from ..geometry.camera import UPRIGHT as _UPRIGHT, CropInfo, body_camera_to_image
 from ..integration.copy_paste import WholeBody
 from ..integration.keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
 from ..integration.smoothing import smooth_whole_body
-from ..integration.wrist import wrist_global_rotmats
 from ..files.mesh_export import write_glb, write_obj
 from ..geometry.rotation import axis_angle_to_matrix, matrix_to_axis_angle
 from .detection import Detection
+from .frankmocap_pkl import write_frankmocap_pickles
 from .records import PARAM_FIELDS, FrameRecord, read_frame_record, record_path
 from .tracking import link_tracks
 
@@ -138,29 +136,6 @@ def _root_translation(track: dict[str, np.ndarray], joints_image: np.ndarray) ->
     return np.stack([move[:, 0], -move[:, 1], np.zeros(len(move))], axis=1)
 
 
-def _frankmocap_person(wb: dict[str, np.ndarray], joints_image: np.ndarray, wrists_global: np.ndarray) -> dict:
-    """One person's `pred_output_list` entry in FrankMocap's keys (SMPL-X, numpy float32)."""
-    body_pose = np.concatenate([wb["global_orient"][None], wb["body_pose"], np.zeros((2, 3), np.float32)])
-    left_ids, right_ids = list(skeleton.LEFT_HAND_OPENPOSE_JOINTS), list(skeleton.RIGHT_HAND_OPENPOSE_JOINTS)
-    entry = {
-        "pred_body_pose": body_pose.reshape(1, 72),
-        "pred_betas": wb["betas"][None, :10],
-        "pred_camera": wb["camera"],
-        "pred_left_hand_pose": wb["left_hand_pose"].reshape(1, 45),
-        "pred_right_hand_pose": wb["right_hand_pose"].reshape(1, 45),
-        "pred_body_joints_img": joints_image,
-        "pred_lhand_joints_img": joints_image[left_ids],
-        "pred_rhand_joints_img": joints_image[right_ids],
-        "bbox_scale_ratio": float(wb["crop_scale"]),
-        "bbox_top_left": wb["crop_top_left"].astype(np.float32),
-    }
-    for side, row, g in (("left", skeleton.WRIST_JOINTS["left"] - 1, 0), ("right", skeleton.WRIST_JOINTS["right"] - 1, 1)):
-        entry[f"{side}_hand_local_orient_body"] = wb["body_pose"][row][None]
-        entry[f"{side}_hand_global_orient_body"] = wrists_global[g][None].astype(np.float32)
-    return {k: (v.astype(np.float32) if isinstance(v, np.ndarray) and v.dtype.kind == "f" else v)
-            for k, v in entry.items()}
-
-
 def read_track(path) -> dict[str, np.ndarray]:
     """A `tracks/track_*.npz` as a dict of arrays."""
     with np.load(path, allow_pickle=False) as data:
@@ -223,7 +198,8 @@ def finalize_run(out: Path, model: SmplxModel, input_path: Path, options, mode: 
         written += _meshes_and_render(out, model, input_path, options, records, track_of_person, track_data,
                                       mesh_kinds, fps)
     if "pkl" in options.exports:
-        written += _write_pickles(out, model, input_path, records, track_of_person, track_data)
+        people = _people_fields(track_of_person, track_data)
+        written += write_frankmocap_pickles(out, model, input_path, records, people, options.extra_joint_regressor)
 
     summary = {
         "input": str(input_path), "mode": mode, "detector": options.detector,
@@ -241,8 +217,9 @@ def finalize_run(out: Path, model: SmplxModel, input_path: Path, options, mode: 
     return written
 
 
-def _person_fields(track: dict[str, np.ndarray], i: int) -> dict[str, np.ndarray]:
-    return {k: v[i] for k, v in track.items()}
+def _people_fields(track_of_person, track_data) -> dict[tuple[int, int], dict[str, np.ndarray]]:
+    """`(frame, person)` -> that person's row of its track (views, no copies)."""
+    return {fp: {k: v[i] for k, v in track_data[t][0].items()} for fp, (t, i) in track_of_person.items()}
 
 
 def _meshes_and_render(out, model, input_path, options, records, track_of_person, track_data, mesh_kinds, fps):
@@ -281,33 +258,4 @@ def _meshes_and_render(out, model, input_path, options, records, track_of_person
                     meshes.append((verts[0], faces))
                 writer.write(overlay_frame(frame.image, meshes, side_view=options.side_view))
         written.append(target)
-    return written
-
-
-def _write_pickles(out, model, input_path, records, track_of_person, track_data):
-    (out / "pkl").mkdir(exist_ok=True)
-    written = []
-    wrists = {}
-    for t, (track, joints) in track_data.items():
-        params = SmplxParams(*(jnp.asarray(track[f]) for f in PARAM_FIELDS))
-        rot = jax.vmap(wrist_global_rotmats)(params)  # (T, 2, 3, 3)
-        wrists[t] = np.asarray(jax.vmap(jax.vmap(matrix_to_axis_angle))(rot))
-    for f, record in enumerate(records):
-        people = []
-        for p in range(record.num_people):
-            t, i = track_of_person[(f, p)]
-            track, joints = track_data[t]
-            people.append(_frankmocap_person(_person_fields(track, i), joints[i], wrists[t][i]))
-        a = record.arrays
-        payload = {
-            "demo_type": "frank", "smpl_type": "smplx", "image_path": str(input_path),
-            "frame_name": record.meta["name"],
-            "body_bbox_list": [a["body_box"][p].astype(np.float32) for p in range(record.num_people)],
-            "hand_bbox_list": [{side: (None if np.isnan(a["hand_boxes"][p][h]).any() else a["hand_boxes"][p][h].astype(np.float32))
-                                for h, side in enumerate(("left_hand", "right_hand"))} for p in range(record.num_people)],
-            "save_mesh": False, "pred_output_list": people,
-        }
-        path = out / "pkl" / f"{record.meta['name']}_prediction_result.pkl"
-        atomic_write_bytes(path, pickle.dumps(payload, protocol=4))
-        written.append(path)
     return written

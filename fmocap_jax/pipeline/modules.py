@@ -7,7 +7,10 @@ For every detected person (paper section 4.1):
    fallback where the detector gave none) from the body module's SMPL-X hand joints projected into
    the image (`detection.hand_box_from_points`);
 3. the hand crops (`preprocess.hand_crop`, left hands mirrored) and the hand module, whose left-hand
-   outputs are un-flipped (`preprocess.unflip_left_hand_output`).
+   outputs are un-flipped (`preprocess.unflip_left_hand_output`);
+4. what the networks themselves output, kept for FrankMocap's pkl (`records.ModuleOutputs`,
+   `module_outputs`: the body network's wrists and palms, the hand networks' orientations, Γ of
+   them, cameras, betas and crops).
 
 The networks run batched over all people of a chunk of frames, padded to a multiple of
 `BATCH_QUANTUM` crops so that a handful of compiled shapes serve every chunk.
@@ -27,19 +30,23 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from ..body import skeleton
 from ..body.body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
 from ..geometry.camera import UPRIGHT as _UPRIGHT, CropInfo
+from ..geometry.rotation import axis_angle_to_matrix, matrix_to_axis_angle
 from ..body.hand_model import HandParams
 from ..integration.keypoints import KeypointSet
 from ..integration.kinematics import keypoints_3d
+from ..integration.wrist import HAND_ORDER, wrist_global_to_local, wrist_local_to_global
 from ..regressors.preprocess import body_crop, hand_crop, unflip_left_hand_output
 from ..regressors.outputs import (BodyPrediction, HandPrediction, body_prediction_joints_image,
                                  hand_prediction_from_vector)
 from ..regressors.frankmocap import BodyRegressor, HandRegressor, body_regressor, hand_regressor
 from .detection import Detection, hand_box_from_points
+from .records import ModuleOutputs
 from .sources import Frame
 
 __all__ = [
@@ -49,6 +56,7 @@ __all__ = [
     "PersonPrediction",
     "mean_body_prediction",
     "mean_hand_prediction",
+    "module_outputs",
 ]
 
 BATCH_QUANTUM = 4
@@ -74,6 +82,8 @@ class PersonPrediction(NamedTuple):
     modules: tuple[str, ...]
     """What ran: `body_regressor` or `body_mean_pose`, `{side}_hand_regressor` or `{side}_hand_mean`,
     and `fast_hand_boxes` where the boxes came from the body module."""
+    module_outputs: ModuleOutputs | None = None
+    """The networks' own outputs (`module_outputs`); None where no network ran (simulated modules)."""
 
 
 def mean_hand_prediction(dtype=np.float32) -> HandPrediction:
@@ -128,6 +138,52 @@ def mean_body_prediction(
     rotmats[0] = _UPRIGHT
     return BodyPrediction(rotmats=rotmats.astype(np.float32), betas=np.zeros(10, np.float32),
                           camera=camera.astype(np.float32))
+
+
+@jax.jit
+def _network_outputs(body: BodyPrediction, hands: HandPrediction) -> dict[str, jax.Array]:
+    """`module_outputs` before masking; `hands` stacked left, right."""
+    rotmats = body.rotmats[:22]
+    wrist_local, wrist_global, hand_local = [], [], []
+    for h, side in enumerate(HAND_ORDER):
+        local = body.rotmats[skeleton.WRIST_JOINTS[side]]
+        wrist_local.append(local)
+        wrist_global.append(wrist_local_to_global(rotmats, local, side))
+        hand_local.append(wrist_global_to_local(rotmats, axis_angle_to_matrix(hands.params.global_orient[h]), side))
+    aa = jax.vmap(matrix_to_axis_angle)
+    return {"body_wrist_local": aa(jnp.stack(wrist_local)), "body_wrist_global": aa(jnp.stack(wrist_global)),
+            "body_palms": aa(body.rotmats[22:24]), "hand_local_orient": aa(jnp.stack(hand_local))}
+
+
+def module_outputs(body: BodyPrediction, left: HandPrediction, right: HandPrediction, body_ran: bool,
+                   hand_crops: tuple[CropInfo | None, CropInfo | None]) -> ModuleOutputs:
+    """What the networks output for one person, for FrankMocap's pkl (`records.ModuleOutputs`).
+
+    Args:
+      body: the body prediction (SPIN's 24 rotations: the wrists are joints 20, 21, the palms 22, 23).
+      left, right: the hand predictions (the left one un-flipped).
+      body_ran: whether `body` is the body network's (else its outputs are NaN).
+      hand_crops: per hand, the crop its network saw, or None where no hand network ran (NaN).
+    Returns:
+      `ModuleOutputs`. `hand_local_orient` is Γ of the hand's orientation on `body`'s chain,
+      `R_local = (R0 R3 ... R18|19)^T R_hand`, as copy-and-paste computes it.
+    """
+    hands = jax.tree.map(lambda a, b: np.stack([a, b]), left, right)
+    values = {k: np.asarray(v, np.float32) for k, v in _network_outputs(body, hands).items()}
+    values.update(hand_global_orient=np.asarray(hands.params.global_orient, np.float32),
+                  hand_camera=np.asarray(hands.camera, np.float32),
+                  hand_betas=np.asarray(hands.params.betas[:, :10], np.float32))
+    out = ModuleOutputs.missing()._asdict()
+    if body_ran:
+        out.update({k: values[k] for k in ("body_wrist_local", "body_wrist_global", "body_palms")})
+    for h, crop in enumerate(hand_crops):
+        if crop is None:
+            continue
+        for k in ("hand_global_orient", "hand_local_orient", "hand_camera", "hand_betas"):
+            out[k][h] = values[k][h]
+        out["hand_crop_scale"][h] = np.asarray(crop.scale_ratio)
+        out["hand_crop_top_left"][h] = np.asarray(crop.top_left)
+    return ModuleOutputs(**out)
 
 
 def _padded(crops: list[np.ndarray]) -> np.ndarray:
@@ -209,15 +265,19 @@ class NetworkRegressors:
         for i, (slot, info, boxes, modules) in predictions.items():
             f, d, _ = people[i]
             hand_pred = [mean_hand_prediction(), mean_hand_prediction()]
+            hand_crops: list[CropInfo | None] = [None, None]
             present = np.zeros(2, bool)
-            for (job_slot, h, _), pred in zip(hand_jobs, hands):
+            for (job_slot, h, crop), pred in zip(hand_jobs, hands):
                 if job_slot == slot:
                     hand_pred[h], present[h] = pred, True
+                    hand_crops[h] = None if crop is None else crop[1]
             for h, side in enumerate(("left", "right")):
                 if present[h]:
                     modules.append(f"{side}_hand_regressor" if self.hand is not None else f"{side}_hand_mean")
+            outputs = module_outputs(bodies[slot], hand_pred[0], hand_pred[1], self.body is not None,
+                                     tuple(hand_crops))
             out[f][d] = PersonPrediction(bodies[slot], hand_pred[0], hand_pred[1], present, info, boxes,
-                                         tuple(modules))
+                                         tuple(modules), outputs)
         return out
 
     def _bodies(self, detections: list[Detection], crops: list[tuple[np.ndarray, CropInfo]]) -> list[BodyPrediction]:

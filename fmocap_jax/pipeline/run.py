@@ -36,7 +36,7 @@ from ..integration.optimize import FitConfig
 from .detection import Detection
 from .integrate import fit_weights, integrate_people, observation_of
 from .modules import NetworkRegressors, PersonPrediction
-from .records import PARAM_FIELDS, FrameRecord, read_frame_record, record_path, write_frame_record
+from .records import PARAM_FIELDS, FrameRecord, ModuleOutputs, read_frame_record, record_path, write_frame_record
 from .sources import Frame, open_source
 
 __all__ = ["MODES", "DETECTORS", "EXPORTS", "RunOptions", "RunReport", "run_pipeline"]
@@ -71,6 +71,9 @@ class RunOptions:
     side_view: bool = True
     exports: tuple[str, ...] = ()
     """A subset of `EXPORTS`."""
+    extra_joint_regressor: Path | None = None
+    """FrankMocap's `J_regressor_extra_smplx.npy` for the pkl's 49 joints (`--export pkl`); None:
+    our approximation (`body.spin_joints.default_extra_regressor`)."""
     max_people: int | None = None
     resume: bool = False
     chunk: int = 8
@@ -99,6 +102,8 @@ class RunOptions:
         bad = sorted(set(self.exports) - set(EXPORTS))
         if bad:
             raise FmocapError(f"--export takes {','.join(EXPORTS)}; unknown: {','.join(bad)}")
+        if self.extra_joint_regressor is not None and "pkl" not in self.exports:
+            raise FmocapError("--extra-joint-regressor is for --export pkl")
         if self.render not in (None, "mp4", "png"):
             raise FmocapError(f"--render must be mp4 or png, got {self.render!r}")
         if self.max_people is not None and self.max_people < 1:
@@ -226,6 +231,7 @@ def _person_arrays(people: Sequence[dict], k: int, model: SmplxModel) -> dict[st
     }
     for name, value in SmplxParams.zeros(model)._asdict().items():
         template[name] = np.zeros(value.shape, np.float32)
+    template.update(ModuleOutputs.missing()._asdict())
     return {key: np.stack([np.asarray(p[key], value.dtype) for p in people]) if people
             else np.zeros((0, *value.shape), value.dtype) for key, value in template.items()}
 
@@ -261,6 +267,10 @@ def run_pipeline(
     input_path, out = Path(input_path), Path(out_dir)
     source = open_source(input_path)
     model = load_smplx(options.smplx_model) if model is None else model
+    if options.extra_joint_regressor is not None:  # a bad file fails now, not after the frames
+        from ..body.spin_joints import load_extra_regressor
+
+        load_extra_regressor(options.extra_joint_regressor, model.num_vertices)
     if regressors is None:
         regressors = _load_regressors(options, model)
     detect, keypoint_set, close_detector = _make_detector(options, source.num_frames)
@@ -375,6 +385,7 @@ def _process_chunk(chunk, out, model, mode, config, regressors, detect, options,
                      "hands_used": wb.hands_used,
                      "reproj_px": np.nan if result.reproj_px is None else result.reproj_px}
             entry.update({name: getattr(wb.params, name) for name in PARAM_FIELDS})
+            entry.update((ModuleOutputs.missing() if pred.module_outputs is None else pred.module_outputs)._asdict())
             entries.append(entry)
             meta_people.append({
                 "bbox": _box_list(det.body_box),
