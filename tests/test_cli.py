@@ -185,3 +185,35 @@ def test_convert_checkpoint_bad_input_is_one_line_and_exit_2(tmp_path, released_
     assert code == 2
     assert len(err.strip().splitlines()) == 1 and err.startswith("fmocap: error:") and "Traceback" not in err
     assert not marker.exists() and not out.exists()
+
+
+@pytest.mark.parametrize("case", ["hand-both-missing", "hand-junk-no-mean", "hand-mean-missing",
+                                  "body-both-missing", "body-mean-missing"])
+def test_checkpoint_is_checked_before_its_mean_file(tmp_path, released_files, capsys, case):
+    """The error names the first wrong file in the order checkpoint (exists, reads), then mean file."""
+    kind, ckpt, mean = case.split("-")[0], released_files / "pose_shape_best.pth", None
+    if case == "hand-both-missing":
+        ckpt, mean = tmp_path / "missing.pth", tmp_path / "missing.pkl"
+        named = ckpt
+    elif case == "hand-junk-no-mean":
+        ckpt = named = tmp_path / "junk.pth"
+        ckpt.write_bytes(b"\x13" + np.random.default_rng(0).bytes(4095))  # neither a zip nor a pickle
+    elif case == "hand-mean-missing":
+        mean = named = tmp_path / "missing.pkl"
+    elif case == "body-both-missing":
+        ckpt, mean = tmp_path / "missing.pt", tmp_path / "missing.npz"
+        named = ckpt
+    else:
+        ckpt, mean = released_files / "body.pt", tmp_path / "missing.npz"
+        named = mean
+    argv = ["convert-checkpoint", kind, str(ckpt), "--out", str(tmp_path / "out.npz")]
+    if mean is not None:
+        argv += ["--mean-params", str(mean)]
+    code = main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "Traceback" not in err[0], err
+    assert str(named) in err[0], err[0]
+    others = {str(p) for p in (ckpt, mean) if p is not None} - {str(named)}
+    assert not any(other in err[0] for other in others), err[0]
+    if case == "hand-junk-no-mean":
+        assert "mean_mano_params" not in err[0] and "unknown format" in err[0]

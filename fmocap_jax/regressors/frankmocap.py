@@ -577,6 +577,7 @@ def save_regressor(path: str | os.PathLike[str], net: HandRegressor | BodyRegres
 
 
 def _load_npz(path: Path, kind: str) -> HandRegressor | BodyRegressor:
+    _check_exists(path, f"{kind} regressor file")
     try:
         with np.load(path, allow_pickle=False) as z:
             flat = {k: z[k] for k in z.files}
@@ -613,6 +614,13 @@ def _load_npz(path: Path, kind: str) -> HandRegressor | BodyRegressor:
 # --------------------------------------------------------------------------------------------------
 
 
+def _check_exists(path: str | os.PathLike[str], what: str) -> None:
+    """`CheckpointError` (one line) when `path` is not a file."""
+    if not Path(path).is_file():
+        reason = "is a directory" if Path(path).is_dir() else "no such file"
+        raise CheckpointError(f"{path}: {reason} ({what})")
+
+
 def _torch_state_dict(path: Path) -> dict[str, np.ndarray]:
     obj = load_torch_checkpoint(path)
     return flatten_state_dict(state_dict_from_checkpoint(obj))
@@ -629,23 +637,29 @@ def load_frankmocap_hand(
         mean_params_path: `mean_mano_params.pkl` (a dict with `mean_pose` (48,), read with
             `safe_load_pickle`); required for a `.pth`, ignored for our `.npz`.
 
+    The checkpoint is checked first (that it exists, then that it reads), then the mean file, so
+    the error names the first file that is wrong.
+
     Raises:
         CheckpointError: unreadable file, missing/mis-shaped/unexpected keys, wrong kind.
     """
     path = Path(checkpoint_path)
     if path.suffix == ".npz":
         return _load_npz(path, "hand")
+    state_dict = _torch_state_dict(path)
     if mean_params_path is None:
-        raise CheckpointError(f"{path}: loading a FrankMocap hand checkpoint needs mean_mano_params.pkl")
+        raise CheckpointError(f"{path}: a FrankMocap hand checkpoint needs its mean_mano_params.pkl "
+                              "(fmocap run --hand-mean, convert-checkpoint --mean-params)")
     from ..files.safe_pickle import MALFORMED_PICKLE_ERRORS, safe_load_pickle
 
+    _check_exists(mean_params_path, "mean params")
     try:
         mean = safe_load_pickle(mean_params_path)
     except (OSError, *MALFORMED_PICKLE_ERRORS) as e:
         raise CheckpointError(f"{mean_params_path}: cannot read mean params ({type(e).__name__}: {e})") from None
     if not isinstance(mean, Mapping) or "mean_pose" not in mean:
         raise CheckpointError(f"{mean_params_path}: expected a dict with key 'mean_pose'")
-    return hand_regressor_from_state_dict(_torch_state_dict(path), np.asarray(mean["mean_pose"]))
+    return hand_regressor_from_state_dict(state_dict, np.asarray(mean["mean_pose"]))
 
 
 def load_frankmocap_body(
@@ -659,17 +673,21 @@ def load_frankmocap_body(
         mean_params_path: `smpl_mean_params.npz` (`pose`, `shape`, `cam`), used for the `init_*`
             buffers the checkpoint lacks; ignored for our `.npz`.
 
+    The checkpoint is checked first (that it exists, then that it reads), then the mean file.
+
     Raises:
         CheckpointError: unreadable file, missing/mis-shaped keys, no init parameters, wrong kind.
     """
     path = Path(checkpoint_path)
     if path.suffix == ".npz":
         return _load_npz(path, "body")
+    state_dict = _torch_state_dict(path)
     mean = None
     if mean_params_path is not None:
+        _check_exists(mean_params_path, "SMPL mean params")
         try:
             with np.load(mean_params_path, allow_pickle=False) as z:
                 mean = {k: z[k] for k in z.files}
         except (OSError, ValueError, EOFError) as e:
             raise CheckpointError(f"{mean_params_path}: cannot read SMPL mean params ({e})") from None
-    return body_regressor_from_state_dict(_torch_state_dict(path), mean)
+    return body_regressor_from_state_dict(state_dict, mean)
