@@ -8,6 +8,7 @@ visible (MediaPipe finds none), so real hand detection is exercised on our own r
 
 from __future__ import annotations
 
+import os
 import sys
 
 import numpy as np
@@ -241,11 +242,15 @@ def test_rendered_synthetic_body_is_found(detector, embedded_model_path):
             assert np.linalg.norm(wrist - hand_wrist) < 0.05 * size[0]
 
 
-def test_pipeline_runs_with_the_mediapipe_detector(tmp_path, embedded_model_path):
+def test_pipeline_runs_with_the_mediapipe_detector(tmp_path, embedded_model_path, capfd):
     """`run_pipeline(..., detector="mediapipe")` on the demo clip (copy-and-paste of simulated modules,
     so nothing compiles the fit): the person is found in most frames, its box covers the rendered
-    silhouette, and the keypoints recorded are MediaPipe's."""
+    silhouette, and the keypoints recorded are MediaPipe's. The process's stderr (file descriptor 2)
+    holds none of the libraries' chatter (absl `W0000` lines, TFLite's notice) and no protobuf
+    deprecation warning is raised, even with every warning shown."""
     pytest.importorskip("mediapipe")
+    import warnings
+
     from fmocap_jax.body.body_model import load_smplx
     from fmocap_jax.pipeline.demo_clip import write_demo_clip
     from fmocap_jax.pipeline.run import RunOptions, run_pipeline
@@ -255,8 +260,15 @@ def test_pipeline_runs_with_the_mediapipe_detector(tmp_path, embedded_model_path
     clip = write_demo_clip(tmp_path / "clip", model, num_frames=6, size=(240, 320))
     truth = clip.truth
     out = tmp_path / "out"
-    run_pipeline(clip.video, out, RunOptions(mode="copy-paste", detector="mediapipe", progress=False),
-                 regressors=SimulatedRegressors(truth.params, truth.camera, truth.crop), model=model)
+    capfd.readouterr()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        run_pipeline(clip.video, out, RunOptions(mode="copy-paste", detector="mediapipe", progress=False),
+                     regressors=SimulatedRegressors(truth.params, truth.camera, truth.crop), model=model)
+    err = capfd.readouterr().err
+    for chatter in ("W0000", "TensorFlow Lite", "absl::InitializeLog"):
+        assert chatter not in err, err
+    assert not [w for w in caught if "GetPrototype" in str(w.message)]
     import json
 
     summary = json.loads((out / "summary.json").read_text())
@@ -269,3 +281,32 @@ def test_pipeline_runs_with_the_mediapipe_detector(tmp_path, embedded_model_path
         centre = np.array([x0 + w / 2, y0 + h / 2])
         assert abs(centre[0] - cols.mean()) < 0.15 * 320 and abs(centre[1] - rows.mean()) < 0.2 * 240
         assert person["reproj_px"] is not None and np.isfinite(person["reproj_px"])
+
+
+# --- quiet: the libraries' chatter is dropped, errors and our own lines are kept -----------------
+
+
+def test_native_noise_is_absl_info_and_warning_lines_and_two_notices():
+    noise = [b"W0000 00:00:1797460461.563107    5851 inference_feedback_manager.cc:114] Feedback manager "
+             b"requires a model with a single signature inference. Disabling support for feedback tensors.",
+             b"I0000 00:00:1797460461.563107    5851 gl_context.cc:357] GL version: 2.1",
+             b"W1216 22:53:01.123456  4242 landmark_projection_calculator.cc:186] Using NORM_RECT without "
+             b"IMAGE_DIMENSIONS is only supported for the square ROI.",
+             b"INFO: Created TensorFlow Lite XNNPACK delegate for CPU.",
+             b"WARNING: All log messages before absl::InitializeLog() is called are written to STDERR"]
+    kept = [b"E0000 00:00:1797460461.563107    5851 calculator_graph.cc:887] INTERNAL: graph failed",
+            b"F0000 00:00:1797460461.563107    5851 check.cc:1] Check failed",
+            b"fmocap: warning: frame 3 (a): skipped", b"Traceback (most recent call last):", b""]
+    assert all(mpd.is_native_noise(line) for line in noise)
+    assert not any(mpd.is_native_noise(line) for line in kept)
+
+
+def test_quiet_native_stderr_drops_only_the_noise(capfd):
+    with mpd._quiet_native_stderr():
+        os.write(2, b"W0000 00:00:1.5    7 inference_feedback_manager.cc:114] Feedback manager requires ...\n")
+        os.write(2, b"E0000 00:00:1.5    7 graph.cc:1] a real error\n")
+        os.write(2, b"fmocap: warning: ours\n")
+        print("fmocap: note: through sys.stderr", file=sys.stderr, flush=True)
+    err = capfd.readouterr().err
+    assert sorted(err.splitlines()) == ["E0000 00:00:1.5    7 graph.cc:1] a real error",
+                                        "fmocap: note: through sys.stderr", "fmocap: warning: ours"]

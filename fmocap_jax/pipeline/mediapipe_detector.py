@@ -18,11 +18,29 @@ hands are then given to the body's wrists:
 
 Confidences: pose landmarks carry their visibility, detected hand landmarks 1, missing hands 0.
 `holistic_keypoints` is that mapping on plain arrays, usable without mediapipe.
+
+Quiet: mediapipe 0.10.14's native code logs through absl before `absl::InitializeLog()`, which goes
+straight to the process's stderr whatever GLOG_minloglevel, TF_CPP_MIN_LOG_LEVEL or
+`absl.logging.set_verbosity` say (measured), and its protobuf use warns that
+`SymbolDatabase.GetPrototype()` is deprecated on every run. So while its graphs are built and run,
+file descriptor 2 goes to a temporary file (construction runs each graph once on a blank image, so
+their models are opened, and log, inside that window rather than later from MediaPipe's threads),
+and afterwards every line but the libraries' known
+chatter (`is_native_noise`: absl/glog INFO and WARNING lines, TFLite's "Created TensorFlow Lite
+XNNPACK delegate" and absl's "All log messages before absl::InitializeLog()") is written to stderr;
+error and fatal lines (`E...`, `F...`) and anything else stay. The protobuf deprecation warning
+alone is filtered out of Python's warnings.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import contextlib
+import os
+import re
+import sys
+import tempfile
+import warnings
+from collections.abc import Iterator, Sequence
 
 import numpy as np
 
@@ -35,6 +53,7 @@ __all__ = [
     "MediaPipeDetector",
     "assign_hands",
     "holistic_keypoints",
+    "is_native_noise",
     "unmirrored_side",
 ]
 
@@ -46,6 +65,41 @@ MAX_WRIST_GAP = 1.5
 """Largest distance between a hand's wrist landmark and its pose wrist, in hand sizes (the larger
 side of the bounding box of the hand's landmarks); farther hands are dropped."""
 _SIDES = ("left", "right")
+_NATIVE_NOISE = re.compile(
+    rb"[IW]\d{4} [\d:.]+ +\d+ [^\]\s]+:\d+\] "  # absl / glog INFO and WARNING lines
+    rb"|INFO: Created TensorFlow Lite XNNPACK delegate for CPU\."
+    rb"|WARNING: All log messages before absl::InitializeLog\(\) is called are written to STDERR")
+_PROTOBUF_DEPRECATION = r"SymbolDatabase\.GetPrototype\(\) is deprecated"
+
+
+def is_native_noise(line: bytes) -> bool:
+    """Whether a line MediaPipe's native code wrote to stderr is its routine chatter (absl/glog
+    INFO and WARNING lines, TFLite's delegate notice, absl's pre-initialisation notice), not an
+    error (`E...` / `F...` lines and anything else are kept)."""
+    return _NATIVE_NOISE.match(line.lstrip()) is not None
+
+
+@contextlib.contextmanager
+def _quiet_native_stderr() -> Iterator[None]:
+    """Inside the block, file descriptor 2 writes to a temporary file; at its end the lines that
+    are not `is_native_noise` go to the real stderr. Without a usable descriptor 2, nothing changes."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError, AttributeError):
+        yield
+        return
+    with tempfile.TemporaryFile() as captured:
+        os.dup2(captured.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            captured.seek(0)
+            kept = [line for line in captured.read().splitlines(keepends=True) if not is_native_noise(line)]
+            if kept:
+                os.write(2, b"".join(kept))
 
 
 def unmirrored_side(label: str) -> str:
@@ -150,10 +204,15 @@ class MediaPipeDetector:
         if solutions is None:
             raise FmocapError(f"mediapipe {getattr(mp, '__version__', '?')} lacks the legacy "
                               "mp.solutions API: install the `detect` extra (mediapipe==0.10.14)")
-        pose = solutions.pose.Pose(static_image_mode=static_image_mode, model_complexity=1,
-                                   min_detection_confidence=min_detection_confidence)
-        hands = solutions.hands.Hands(static_image_mode=static_image_mode, max_num_hands=2,
-                                      model_complexity=1, min_detection_confidence=min_detection_confidence)
+        warnings.filterwarnings("ignore", message=_PROTOBUF_DEPRECATION, category=UserWarning)
+        with _quiet_native_stderr():
+            pose = solutions.pose.Pose(static_image_mode=static_image_mode, model_complexity=1,
+                                       min_detection_confidence=min_detection_confidence)
+            hands = solutions.hands.Hands(static_image_mode=static_image_mode, max_num_hands=2,
+                                          model_complexity=1, min_detection_confidence=min_detection_confidence)
+            blank = np.zeros((64, 64, 3), np.uint8)  # nobody: opens the graphs' models now, tracks nothing
+            pose.process(blank)
+            hands.process(blank)
         self._models = (pose, hands)
 
     def __call__(self, image_bgr: np.ndarray) -> list[Detection]:
@@ -166,11 +225,12 @@ class MediaPipeDetector:
             raise ValueError("the MediaPipe detector is closed")
         pose_model, hands_model = self._models
         rgb = np.ascontiguousarray(image[:, :, ::-1])
-        found = pose_model.process(rgb).pose_landmarks
+        with _quiet_native_stderr():
+            found = pose_model.process(rgb).pose_landmarks
+            result = None if found is None else hands_model.process(rgb)
         if found is None:
             return []
         pose = np.array([(p.x, p.y, p.visibility) for p in found.landmark])
-        result = hands_model.process(rgb)
         hands = [np.array([(p.x, p.y) for p in h.landmark]) for h in result.multi_hand_landmarks or ()]
         labels = [c.classification[0].label for c in result.multi_handedness or ()]
         detection = detection_from_keypoints(holistic_keypoints(pose, hands, labels, image.shape),
@@ -180,8 +240,9 @@ class MediaPipeDetector:
     def close(self) -> None:
         """Frees MediaPipe's graphs (again: nothing); the detector cannot be called afterwards."""
         if self._models is not None:
-            for model in self._models:
-                model.close()
+            with _quiet_native_stderr():
+                for model in self._models:
+                    model.close()
             self._models = None
 
     def __enter__(self) -> MediaPipeDetector:
