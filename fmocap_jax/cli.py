@@ -1,4 +1,10 @@
-"""The `fmocap` command line. Input problems end with one line on stderr and exit code 2."""
+"""The `fmocap` command line.
+
+Exit codes: 0 done; 2 bad input or an unwritable output (one line on stderr); 3 (`fmocap run`) the
+run finished and wrote its results but an optional output failed (the render: one line on stderr,
+recorded in `summary.json`); 130 stopped by Ctrl-C (one line; `fmocap run` keeps its finished
+frames for `--resume`).
+"""
 
 from __future__ import annotations
 
@@ -41,7 +47,12 @@ def _exports(text: str) -> tuple[str, ...]:
     return tuple(part.strip().lower() for part in text.split(",") if part.strip())
 
 
-def _run(args: argparse.Namespace) -> None:
+EXIT_OUTPUT_FAILED = 3
+"""`fmocap run`: the results are written but an optional output (the render) failed."""
+EXIT_INTERRUPTED = 130
+
+
+def _run(args: argparse.Namespace) -> int:
     from .pipeline.run import RunOptions, run_pipeline
 
     options = RunOptions(
@@ -51,15 +62,22 @@ def _run(args: argparse.Namespace) -> None:
         exports=args.export, max_people=args.max_people, resume=args.resume, chunk=args.chunk,
         extra_joint_regressor=args.extra_joint_regressor, hand_pose_dims=args.hand_pose_dims, progress=not args.quiet)
     report = run_pipeline(args.input, args.out, options)
-    s = report.seconds
-    stages = ", ".join(f"{k} {v:.1f} s" for k, v in s.items())
+    stages = ", ".join(f"{k} {v:.1f} s" for k, v in {**report.seconds, **report.output_seconds}.items())
     resumed = f" ({report.frames_resumed} done before, skipped)" if report.frames_resumed else ""
-    print(f"processed {report.num_frames} frames{resumed} at {report.frames_per_second:.2f} frames/s ({stages})")
+    processed = report.num_frames - report.frames_resumed
+    rate = f"{report.frames_per_second:.2f} frames/s"
+    if report.steady_frames_per_second != report.frames_per_second:
+        rate = f"{report.steady_frames_per_second:.2f} frames/s after the first chunk ({rate} with its compiling)"
+    print(f"processed {processed} frames{resumed} at {rate}; stages: {stages}")
     print(f"wrote {len(report.written)} files under {report.out_dir} (see {report.out_dir / 'summary.json'})")
+    for problem in report.problems:
+        print(f"fmocap: error: {problem} (the other outputs are written; summary.json records it)", file=sys.stderr)
+    return EXIT_OUTPUT_FAILED if report.problems else 0
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
-    print(f"fmocap: warning: {message}", file=sys.stderr)
+    clear = "\r\033[K" if sys.stderr.isatty() else ""  # over a terminal's progress line, which is redrawn
+    print(f"{clear}fmocap: warning: {message}", file=sys.stderr)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -136,14 +154,18 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with warnings.catch_warnings():  # a skipped frame or file: one line, like the errors
             warnings.showwarning = _show_warning
-            args.func(args)
+            code = args.func(args)
     except (FmocapError, OSError) as err:  # bad input or an unwritable output: one line
         print(f"fmocap: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("fmocap: interrupted", file=sys.stderr)
-        return 130
-    return 0
+        hint = ""
+        if args.command == "run":
+            hint = (f": the finished frames are kept in {args.out / 'frames'}; the same command with --resume "
+                    "continues")
+        print(f"fmocap: interrupted{hint}", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return code or 0
 
 
 if __name__ == "__main__":

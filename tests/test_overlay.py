@@ -167,16 +167,43 @@ def test_mp4_writer_keeps_an_earlier_file_until_close(tmp_path):
     assert target.read_bytes() == b"earlier"
 
 
-@pytest.mark.parametrize("kind", ["mp4", "png"])
-def test_frames_of_varying_size_are_an_error(tmp_path, kind):
-    target = tmp_path / ("out.mp4" if kind == "mp4" else "frames")
-    with pytest.raises(ValueError) as info:
-        with FrameWriter(target, fps=12, kind=kind) as writer:
-            writer.write(_frames(1, (64, 96))[0])
-            writer.write(_frames(1, (64, 80))[0])
-    assert "\n" not in str(info.value) and "80x64" in str(info.value)
-    if kind == "mp4":
-        assert list(tmp_path.iterdir()) == []
+def test_png_frames_keep_their_own_sizes(tmp_path):
+    frames = [_frames(1, size)[0] for size in ((64, 96), (64, 80), (100, 30))]
+    with FrameWriter(tmp_path / "frames", fps=12, kind="png") as writer:
+        for frame in frames:
+            writer.write(frame)
+    assert writer.letterboxed == 0
+    for i, frame in enumerate(frames):
+        np.testing.assert_array_equal(cv2.imread(str(tmp_path / "frames" / f"{i:06d}.png")), frame)
+
+
+def test_mp4_letterboxes_other_sizes_into_the_first(tmp_path):
+    """The video has the first frame's size; a frame of another size is scaled to fit, aspect kept,
+    centred on black bars."""
+    target = tmp_path / "out.mp4"
+    first = np.full((64, 96, 3), 200, np.uint8)
+    tall = np.full((128, 32, 3), 120, np.uint8)  # half the height: scaled by 0.5 to 64 x 16, bars left and right
+    with FrameWriter(target, fps=12) as writer:
+        writer.write(first)
+        writer.write(tall)
+    assert writer.letterboxed == 1 and writer.frame_shape == (64, 96, 3)
+    decoded = _video_frames(target)
+    assert [f.shape for f in decoded] == [(64, 96, 3)] * 2
+    second = decoded[1].astype(int)
+    assert abs(second[:, 42:54].mean() - 120) < 8  # the picture in the middle columns (40..56)
+    assert second[:, :36].mean() < 8 and second[:, 60:].mean() < 8  # black bars
+
+
+def test_letterbox_keeps_the_aspect_and_centres():
+    from fmocap_jax.pipeline.overlay import letterbox
+
+    wide = np.full((10, 40, 3), 255, np.uint8)
+    out = letterbox(wide, (40, 40))  # scaled to 40 x 10, bars above and below
+    assert out.shape == (40, 40, 3)
+    rows = np.nonzero(out[:, :, 0].any(axis=1))[0]
+    assert (rows.min(), rows.max()) == (15, 24) and out[15:25].min() == 255
+    np.testing.assert_array_equal(letterbox(wide, (10, 40)), wide)  # the same size: unchanged
+    assert letterbox(np.zeros((1000, 1, 3), np.uint8), (10, 10)).shape == (10, 10, 3)  # a side stays >= 1 px
 
 
 def test_writer_argument_errors(tmp_path):

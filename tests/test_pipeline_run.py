@@ -8,8 +8,14 @@ The end-to-end accuracy of the whole demo is in `test_cli.py::test_demo_end_to_e
 from __future__ import annotations
 
 import json
+import os
 import pickle
 import shutil
+import signal
+import struct
+import subprocess
+import sys
+import threading
 
 import cv2
 import jax
@@ -150,7 +156,12 @@ def test_summary_records_every_frame_and_the_fit(full_run, clip):
         assert w > 0 and h > 0 and person["track_id"] == 0
         assert "body_mean_pose" in person["modules"] and "optimization" in person["modules"]
         assert person["reproj_px"] < person["reproj_px_init"]
-        assert set(frame["timings_s"]) == {"decode", "detect", "regress", "integrate"}
+        assert set(frame["timings_s"]) == {"decode", "detect", "regress", "integrate", "write"}
+        assert frame["timings_s"]["write"] > 0
+    assert set(report.seconds) == {"decode", "detect", "regress", "integrate", "write"}
+    assert set(report.output_seconds) == {"export", "render"} and report.problems == []
+    assert summary["render"] == {"kind": "png", "path": "render", "frames": NUM_FRAMES, "problem": None}
+    assert summary["source"] == {"kind": "video", "frames_expected": NUM_FRAMES, "frames_decoded": NUM_FRAMES}
     track = read_track(out / "tracks" / "track_000.npz")
     np.testing.assert_array_equal(track["frame_index"], np.arange(NUM_FRAMES))
     assert track["joints_image"].shape == (NUM_FRAMES, 127, 2)
@@ -316,6 +327,7 @@ def _one_line_error(capsys, argv, *needles):
     assert "Traceback" not in "\n".join(err)
     for needle in needles:
         assert needle in errors[0], errors[0]
+    return errors[0]
 
 
 def test_bad_inputs_exit_2_with_one_line(tmp_path, capsys, clip, embedded_model_path):
@@ -413,3 +425,196 @@ def test_copy_paste_with_networks(tmp_path, capsys, clip, network_files, embedde
             assert person["reproj_px"] > 0
     assert sum(box is not None for f in summary["frames"] for box in f["people"][0]["hand_boxes"].values()) >= NUM_FRAMES
     assert read_track(out / "tracks" / "track_000.npz")["frame_index"].tolist() == list(range(NUM_FRAMES))
+
+
+# --------------------------------------------------------------------------------------------------
+# What a new user meets: images of several sizes, a failed render, Ctrl-C, a truncated video,
+# checkpoint errors (issue 13)
+# --------------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def sized_folder(clip, tmp_path_factory):
+    """Three of the clip's frames at three sizes and aspect ratios (240 x 320, 480 x 640, 360 x 160),
+    with their keypoints scaled alike."""
+    root = tmp_path_factory.mktemp("sized")
+    images, keypoints = root / "images", root / "keypoints"
+    images.mkdir()
+    keypoints.mkdir()
+    frames = list(open_source(clip.video).frames())
+    sizes = {}
+    for name, i, (sx, sy) in (("a", 0, (1.0, 1.0)), ("b", 1, (2.0, 2.0)), ("c", 2, (0.5, 1.5))):
+        image = cv2.resize(frames[i].image, (int(320 * sx), int(240 * sy)))
+        cv2.imwrite(str(images / f"{name}.png"), image)
+        people = clip.detections[i].copy()
+        people[:, 0] *= sx
+        people[:, 1] *= sy
+        write_openpose_frame(keypoints / f"{name}_keypoints.json", [people])
+        sizes[name] = image.shape[:2]
+    return images, keypoints, sizes
+
+
+def test_images_of_different_sizes_render_each_at_its_own_size(model, sized_folder, tmp_path, capsys):
+    """PNGs at each frame's size; an MP4 at the first's, the others letterboxed. Off a terminal the
+    stages' start and end lines are printed."""
+    images, keypoints, sizes = sized_folder
+    for kind in ("png", "mp4"):
+        out = tmp_path / kind
+        report = run_pipeline(images, out, RunOptions(mode="optimize", keypoints=keypoints, chunk=2, render=kind),
+                              regressors=NetworkRegressors(model), model=model)
+        render = json.loads((out / "summary.json").read_text())["render"]
+        assert report.problems == [] and render["problem"] is None and render["frames"] == 3
+        if kind == "png":
+            for i, (h, w) in enumerate(sizes.values()):
+                assert cv2.imread(str(out / "render" / f"{i:06d}.png")).shape == (h, 2 * w, 3)  # + the side view
+        else:
+            assert render["size"] == [240, 640] and render["letterboxed"] == 2
+            decoded = [f.image.shape for f in open_source(out / "render.mp4").frames()]
+            assert decoded == [(240, 640, 3)] * 3
+    err = capsys.readouterr().err
+    for stage in ("frames", "export", "render"):
+        assert f"fmocap: {stage} started" in err and f"fmocap: {stage} done" in err, err
+    assert "fmocap: render 1/3 frames, the first frame took" in err
+    assert "fmocap: frames 2/3, the first chunk took" in err
+
+
+def test_a_failed_render_keeps_every_other_output_and_exits_3(model, sized_folder, tmp_path, capsys, monkeypatch,
+                                                              embedded_model_path):
+    from fmocap_jax.pipeline import overlay
+
+    images, keypoints, _ = sized_folder
+    drawn = []
+
+    def failing(image, meshes, **kw):
+        drawn.append(image.shape)
+        if len(drawn) == 2:
+            raise ValueError("no room for this frame")
+        return real(image, meshes, **kw)
+
+    real = overlay.overlay_frame
+    monkeypatch.setattr(overlay, "overlay_frame", failing)
+    out = tmp_path / "out"
+    code = main(["run", str(images), "--keypoints", str(keypoints), "--out", str(out), "--render", "mp4",
+                 "--export", "bvh", "--chunk", "2", "--quiet", "--smplx-model", str(embedded_model_path)])
+    err = capsys.readouterr().err.splitlines()
+    errors = [line for line in err if line.startswith("fmocap: error:")]
+    assert code == 3 and len(errors) == 1, err
+    assert "render" in errors[0] and "no room for this frame" in errors[0]
+    summary = json.loads((out / "summary.json").read_text())
+    assert "no room for this frame" in summary["render"]["problem"] and summary["render"]["frames"] == 1
+    assert summary["num_frames"] == 3 and len(summary["tracks"]) == 3
+    assert all((out / "tracks" / name).is_file() for t in summary["tracks"] for name in t["files"].values())
+    assert len(list((out / "frames").glob("*.npz"))) == 3
+    assert not [p for p in out.iterdir() if p.suffix == ".mp4" or p.name.endswith(".tmp.mp4")]
+
+
+def test_ctrl_c_during_the_render_exits_130_and_resume_finishes(clip, network_files, embedded_model_path, tmp_path):
+    """A real SIGINT to `fmocap run` once stderr shows the render started (its first frame compiles
+    the mesh program for seconds): exit 130, one line, no traceback; the frames' records, tracks and
+    summary stay (the summary says the render was interrupted); `--resume` finishes the render."""
+    body, _ = network_files
+    out = tmp_path / "out"
+    argv = [sys.executable, "-m", "fmocap_jax.cli", "run", str(clip.video), "--out", str(out), "--detector", "none",
+            "--body-checkpoint", str(body), "--smplx-model", str(embedded_model_path), "--render", "png"]
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    watchdog = threading.Timer(600, proc.kill)
+    watchdog.start()
+    try:
+        before = []
+        for line in proc.stderr:
+            before.append(line)
+            if line.startswith("fmocap: render started"):
+                proc.send_signal(signal.SIGINT)
+                break
+        after = proc.stderr.read()
+        code = proc.wait()
+    finally:
+        watchdog.cancel()
+    assert any(line.startswith("fmocap: render started") for line in before), "".join(before)
+    assert code == 130, "".join(before) + after
+    assert "Traceback" not in after and "Exception ignored" not in after, after
+    last = after.strip().splitlines()[-1]
+    assert last.startswith("fmocap: interrupted") and "--resume" in last and str(out / "frames") in last
+    assert len(list((out / "frames").glob("*.npz"))) == NUM_FRAMES
+    assert (out / "tracks" / "track_000.npz").is_file()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary.get("render", {}).get("problem") == "interrupted (Ctrl-C)", "".join(before) + after
+    assert summary["render"]["frames"] < NUM_FRAMES
+
+    # The same options resumed (here in-process: nothing is left to regress, so no network compiles)
+    options = RunOptions(mode="copy-paste", detector="none", body_checkpoint=body, smplx_model=embedded_model_path,
+                         render="png", resume=True, progress=False)
+    report = run_pipeline(clip.video, out, options)
+    assert report.frames_resumed == NUM_FRAMES and report.problems == []
+    assert len(list((out / "render").glob("*.png"))) == NUM_FRAMES
+    assert json.loads((out / "summary.json").read_text())["render"]["problem"] is None
+
+
+def _cut_mp4(path, images, keep: int, fps: float = 24.0) -> None:
+    """`images` written as an MP4 by cv2.VideoWriter ('mp4v'), its index (moov) moved before the
+    data as a streamed file has it, then the file cut after the first `keep` frames' data: the
+    container still says `len(images)` frames, `keep` decode."""
+    full = path.with_name("full_" + path.name)
+    h, w = images[0].shape[:2]
+    writer = cv2.VideoWriter(str(full), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+    for image in images:
+        writer.write(image)
+    writer.release()
+    data = full.read_bytes()
+    atoms, i = {}, 0
+    while i < len(data):
+        size = int.from_bytes(data[i:i + 4], "big")
+        atoms[data[i + 4:i + 8]] = (i, size)
+        i += size
+    (mdat, _), (moov, moov_size) = atoms[b"mdat"], atoms[b"moov"]
+    assert mdat < moov, "OpenCV writes the index after the data"
+    index = bytearray(data[moov:moov + moov_size])
+    at = index.find(b"stco")
+    (chunks,) = struct.unpack(">I", index[at + 8:at + 12])
+    assert chunks == 1, chunks  # one chunk holds every frame, back to back
+    (offset,) = struct.unpack(">I", index[at + 12:at + 16])
+    index[at + 12:at + 16] = struct.pack(">I", offset + moov_size)  # the data moves behind the index
+    at = index.find(b"stsz")
+    uniform, count = struct.unpack(">II", index[at + 8:at + 16])
+    assert uniform == 0 and count == len(images)
+    sizes = struct.unpack(f">{count}I", index[at + 16:at + 16 + 4 * count])
+    moved = data[:mdat] + bytes(index) + data[mdat:moov]
+    path.write_bytes(moved[:offset + moov_size + sum(sizes[:keep])])
+
+
+def test_a_truncated_video_is_reported_in_one_line_and_in_the_summary(clip, tmp_path, capsys, embedded_model_path):
+    frames = [f.image for f in open_source(clip.video).frames()]
+    video = tmp_path / "cut.mp4"
+    _cut_mp4(video, [frames[i % NUM_FRAMES] for i in range(12)], keep=7)
+    source = open_source(video)
+    assert source.num_frames == 12 and len(list(source.frames())) == 7
+    keypoints = tmp_path / "keypoints"
+    keypoints.mkdir()
+    for i in range(12):
+        write_openpose_frame(keypoints / f"cut_{i:012d}_keypoints.json", [clip.detections[i % NUM_FRAMES]])
+    out = tmp_path / "out"
+    code = main(["run", str(video), "--keypoints", str(keypoints), "--out", str(out), "--chunk", "2", "--quiet",
+                 "--smplx-model", str(embedded_model_path)])
+    err = capsys.readouterr().err.splitlines()
+    assert code == 0, err
+    short = [line for line in err if "ended early" in line]
+    assert len(short) == 1 and short[0].startswith("fmocap: warning:"), err
+    assert "12 frames" in short[0] and "7 decoded" in short[0]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["source"] == {"kind": "video", "frames_expected": 12, "frames_decoded": 7}
+    assert summary["num_frames"] == 7 and any("ended early" in note for note in summary["notes"])
+
+
+def test_checkpoint_errors_name_the_checkpoint_before_its_mean_file(tmp_path, capsys, clip, embedded_model_path):
+    base = ["run", str(clip.video), "--keypoints", str(clip.keypoints_dir), "--out", str(tmp_path / "out"),
+            "--smplx-model", str(embedded_model_path)]
+    line = _one_line_error(capsys, base + ["--hand-checkpoint", str(tmp_path / "missing.pth"),
+                                           "--hand-mean", str(tmp_path / "missing.pkl")], "missing.pth", "no such")
+    assert "missing.pkl" not in line
+    junk = tmp_path / "junk.pth"
+    junk.write_bytes(b"\x13" + np.random.default_rng(0).bytes(4095))  # neither a zip nor a pickle
+    line = _one_line_error(capsys, base + ["--hand-checkpoint", str(junk)], "junk.pth", "unknown format")
+    assert "mean_mano" not in line
+    line = _one_line_error(capsys, base + ["--body-checkpoint", str(tmp_path / "missing.pt"),
+                                           "--hand-checkpoint", str(tmp_path / "missing.pth")], "missing.pt")
+    assert "missing.pth" not in line

@@ -3,8 +3,9 @@
 `run_pipeline` (the `fmocap run` command) streams an image, a folder or a video through detection
 (`openpose`, `mediapipe_detector`, `detection`), the body and hand modules (`modules`), the
 integration (`integrate`), per-frame records (`records`), then links tracks (`tracking`) and writes
-the outputs (`exports`, FrankMocap's pickles `frankmocap_pkl`, `overlay`). `demo_clip`, `simulated`
-and `accuracy` serve the demo.
+the outputs (`exports`, FrankMocap's pickles `frankmocap_pkl`, `overlay`), telling the user how
+far it is and stopping cleanly on Ctrl-C (`progress`). `demo_clip`, `simulated` and `accuracy` serve
+the demo.
 """
 
 from .detection import Detection as Detection

@@ -13,13 +13,17 @@
 * `--export pkl`: `mocap/{frame}_prediction_result.pkl`, FrankMocap's per-frame pickle
   (`frankmocap_pkl.py`);
 * `summary.json`; `--render`: `render.mp4` or `render/{i:06d}.png`, the meshes over each frame
-  and a side view.
+  and a side view, each PNG at its frame's size, an MP4 at the first frame's size (other sizes
+  letterboxed into it). The summary is written before the render and again after it with its
+  `render` entry, so a render that fails or is stopped leaves every other output in place.
 """
 
 from __future__ import annotations
 
+import time
 from collections import defaultdict
 from pathlib import Path
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -35,10 +39,11 @@ from ..files.mesh_export import write_glb, write_obj
 from ..geometry.rotation import axis_angle_to_matrix, matrix_to_axis_angle
 from .detection import Detection
 from .frankmocap_pkl import write_frankmocap_pickles
+from .progress import RunProgress
 from .records import PARAM_FIELDS, FrameRecord, read_frame_record, record_path
 from .tracking import link_tracks
 
-__all__ = ["DEFAULT_FPS", "finalize_run", "read_track"]
+__all__ = ["DEFAULT_FPS", "RunOutputs", "finalize_run", "read_track"]
 
 DEFAULT_FPS = 30.0
 """Frame rate assumed for image folders (BVH frame time, rendered video)."""
@@ -142,9 +147,35 @@ def read_track(path) -> dict[str, np.ndarray]:
         return {k: data[k] for k in data.files}
 
 
+class RunOutputs(NamedTuple):
+    """What `finalize_run` made."""
+
+    written: list[Path]
+    seconds: dict[str, float]
+    """Wall time of `export` (tracks, BVH, meshes, pickles, the summary) and, when asked, `render`."""
+    problems: list[str]
+    """Outputs that failed while the others were written, one line each (`render: ...`)."""
+
+
 def finalize_run(out: Path, model: SmplxModel, input_path: Path, options, mode: str,
-                 keypoint_set: KeypointSet | None, notes: list[str], source_fps: float | None) -> list[Path]:
-    """Build every output of a run from its records (see the module docstring); returns the files."""
+                 keypoint_set: KeypointSet | None, notes: list[str], source_fps: float | None, *,
+                 progress: RunProgress | None = None, write_times: dict[int, float] | None = None,
+                 source_info: dict | None = None) -> RunOutputs:
+    """Build every output of a run from its records (see the module docstring).
+
+    Args:
+      progress: reports the stages `export` (tracks), `meshes`, `pkl` and `render` (frames), and
+        checks for Ctrl-C at each step; None: silent.
+      write_times: each frame's record-writing seconds by frame index (`timings_s["write"]` in the
+        summary; None where unknown).
+      source_info: what the input held (the summary's `source`).
+    Returns:
+      The files, the stages' seconds and the failed outputs (a failed render is recorded, not raised;
+      Ctrl-C is raised after the summary records an interrupted render).
+    """
+    progress = progress or RunProgress(enabled=False)
+    write_times = write_times or {}
+    started = time.perf_counter()
     records = _records(out)
     fps = source_fps or DEFAULT_FPS
     kset = keypoint_set or OPENPOSE_BODY25_HANDS
@@ -158,7 +189,9 @@ def finalize_run(out: Path, model: SmplxModel, input_path: Path, options, mode: 
     (out / "tracks").mkdir(exist_ok=True)
     track_of_person: dict[tuple[int, int], tuple[int, int]] = {}
     tracks_summary, track_data = [], {}
-    for t in sorted(members):
+    progress.begin("export", len(members), "tracks", first_step="first track",
+                   detail=", ".join(["motion", *(k for k in ("bvh", "obj", "glb", "pkl") if k in options.exports)]))
+    for n, t in enumerate(sorted(members)):
         rows = members[t]
         frames = np.array([f for f, _ in rows])
         track = {k: np.stack([records[f].arrays[k][p] for f, p in rows]) for k in records[0].arrays}
@@ -192,29 +225,51 @@ def finalize_run(out: Path, model: SmplxModel, input_path: Path, options, mode: 
         tracks_summary.append({"id": t, "first_frame": int(records[frames[0]].meta["index"]),
                                "last_frame": int(records[frames[-1]].meta["index"]), "num_frames": len(rows),
                                "files": files})
+        progress.advance(n + 1)
+    progress.end()
 
     mesh_kinds = [k for k in ("obj", "glb") if k in options.exports]
-    if mesh_kinds or options.render:
-        written += _meshes_and_render(out, model, input_path, options, records, track_of_person, track_data,
-                                      mesh_kinds, fps)
+    if mesh_kinds:
+        written += _meshes(out, model, records, track_of_person, track_data, mesh_kinds, progress)
     if "pkl" in options.exports:
+        progress.begin("pkl", len(records), "frames")
         people = _people_fields(track_of_person, track_data)
-        written += write_frankmocap_pickles(out, model, input_path, records, people, options.extra_joint_regressor)
+        written += write_frankmocap_pickles(out, model, input_path, records, people, options.extra_joint_regressor,
+                                            on_frame=progress.advance)
+        progress.advance(len(records))
+        progress.end()
 
     summary = {
-        "input": str(input_path), "mode": mode, "detector": options.detector,
+        "input": str(input_path), "source": source_info or {}, "mode": mode, "detector": options.detector,
         "keypoint_set": None if keypoint_set is None else keypoint_set.name, "smoothed": bool(options.smooth),
         "notes": notes, "num_frames": len(records),
         "frames": [], "tracks": tracks_summary,
     }
     for f, record in enumerate(records):
         entry = {k: record.meta[k] for k in ("index", "name", "image_size", "problem", "people_skipped", "timings_s")}
+        write_s = write_times.get(record.meta["index"])
+        entry["timings_s"] = {**entry["timings_s"], "write": None if write_s is None else round(write_s, 5)}
         entry["people"] = [dict(person, track_id=track_of_person[(f, p)][0])
                            for p, person in enumerate(record.meta["people"])]
         summary["frames"].append(entry)
-    atomic_write_json(out / "summary.json", summary)
+    atomic_write_json(out / "summary.json", summary)  # before the render: whatever it does, this stays
     written.append(out / "summary.json")
-    return written
+    seconds = {"export": time.perf_counter() - started}
+    problems: list[str] = []
+    if options.render:
+        started = time.perf_counter()
+
+        def record_render(entry: dict) -> None:
+            summary["render"] = entry
+            atomic_write_json(out / "summary.json", summary)
+
+        entry, files = _render(out, model, input_path, options, records, track_of_person, track_data, fps,
+                               progress, record_render)
+        written += files
+        if entry["problem"] is not None:
+            problems.append(f"render: {entry['problem']}")
+        seconds["render"] = time.perf_counter() - started
+    return RunOutputs(written, seconds, problems)
 
 
 def _people_fields(track_of_person, track_data) -> dict[tuple[int, int], dict[str, np.ndarray]]:
@@ -222,29 +277,68 @@ def _people_fields(track_of_person, track_data) -> dict[tuple[int, int], dict[st
     return {fp: {k: v[i] for k, v in track_data[t][0].items()} for fp, (t, i) in track_of_person.items()}
 
 
-def _meshes_and_render(out, model, input_path, options, records, track_of_person, track_data, mesh_kinds, fps):
-    """Meshes and the rendered overlay, computed a batch of frames at a time (memory stays bounded)."""
+def _meshes(out, model, records, track_of_person, track_data, mesh_kinds, progress: RunProgress) -> list[Path]:
+    """`--export obj,glb`: one mesh per frame and person, computed a batch of frames at a time
+    (memory stays bounded)."""
+    faces = np.asarray(model.faces)
+    written = []
+    (out / "meshes").mkdir(exist_ok=True)
+    frame_of = defaultdict(dict)  # track -> row -> frame
+    for (f, _), (t, i) in track_of_person.items():
+        frame_of[t][i] = f
+    progress.begin("meshes", len(track_of_person), "meshes", first_step="first batch", detail=", ".join(mesh_kinds))
+    done = 0
+    for t, (track, joints) in track_data.items():
+        upright = {**track, **_upright_params(track)._asdict()}
+        translation = _root_translation(track, joints)
+        for rows, verts in _in_batches(_model_vertices, model, upright):
+            for i, v in zip(rows, verts):
+                for kind in mesh_kinds:
+                    path = out / "meshes" / f"{records[frame_of[t][i]].meta['name']}_track{t:03d}.{kind}"
+                    (write_obj if kind == "obj" else write_glb)(path, v + translation[i], faces)
+                    written.append(path)
+            done += len(rows)
+            progress.advance(done)
+    progress.end()
+    return written
+
+
+def _one_line(err: BaseException) -> str:
+    text = " ".join(str(err).split())
+    return f"{type(err).__name__}: {text}" if text else type(err).__name__
+
+
+def _render(out, model, input_path, options, records, track_of_person, track_data, fps, progress: RunProgress,
+            record_render) -> tuple[dict, list[Path]]:
+    """`--render`: the meshes over each frame and a side view (a second pass over the input).
+
+    Each PNG has its frame's size; an MP4 has the first frame's, other sizes letterboxed into it
+    (`overlay.FrameWriter`). A failure (anything but Ctrl-C) ends the render, not the run.
+    `record_render(entry)` puts the summary's `render` entry on disk: called when the render ends,
+    and on Ctrl-C (its `problem` then says so) before the interrupt goes on.
+
+    Returns:
+      The `render` entry (`kind`, `path`, `frames` written, for an MP4 its `size` [H, W] and the
+      frames `letterboxed`, `problem`: why it failed, or None) and the files written.
+    """
     from .overlay import FrameWriter, overlay_frame
     from .sources import open_source
 
     faces = np.asarray(model.faces)
-    written = []
-    if mesh_kinds:
-        (out / "meshes").mkdir(exist_ok=True)
-        frame_of = defaultdict(dict)  # track -> row -> frame
-        for (f, _), (t, i) in track_of_person.items():
-            frame_of[t][i] = f
-        for t, (track, joints) in track_data.items():
-            upright = {**track, **_upright_params(track)._asdict()}
-            translation = _root_translation(track, joints)
-            for rows, verts in _in_batches(_model_vertices, model, upright):
-                for i, v in zip(rows, verts):
-                    for kind in mesh_kinds:
-                        path = out / "meshes" / f"{records[frame_of[t][i]].meta['name']}_track{t:03d}.{kind}"
-                        (write_obj if kind == "obj" else write_glb)(path, v + translation[i], faces)
-                        written.append(path)
-    if options.render:
-        target = out / ("render.mp4" if options.render == "mp4" else "render")
+    target = out / ("render.mp4" if options.render == "mp4" else "render")
+    entry = {"kind": options.render, "path": target.name, "frames": 0, "problem": None}
+    drawable = sum(1 for r in records if r.meta["image_size"] is not None)
+    writer = None
+
+    def finish(problem: str | None) -> None:
+        if writer is not None:
+            entry["frames"] = writer.count
+            if options.render == "mp4" and writer.frame_shape is not None:
+                entry.update(size=list(writer.frame_shape[:2]), letterboxed=writer.letterboxed)
+        entry["problem"] = problem
+
+    try:  # from the start line on, a Ctrl-C is recorded in the summary
+        progress.begin("render", drawable, "frames", first_step="first frame", detail=target.name)
         with FrameWriter(target, fps, options.render) as writer:
             for frame in open_source(input_path).frames():
                 if frame.index >= len(records):
@@ -257,5 +351,17 @@ def _meshes_and_render(out, model, input_path, options, records, track_of_person
                     (_, verts), = _in_batches(_image_vertices, model, track_data[t][0], [i], batch=1)
                     meshes.append((verts[0], faces))
                 writer.write(overlay_frame(frame.image, meshes, side_view=options.side_view))
-        written.append(target)
-    return written
+                progress.advance(writer.count)
+    except KeyboardInterrupt:
+        finish("interrupted (Ctrl-C)")
+        record_render(entry)
+        raise
+    except Exception as err:  # an optional output: recorded, the run's other outputs stay
+        finish(_one_line(err))
+        progress.end(f"failed: {entry['problem']}")
+    else:
+        finish(None)
+        progress.end(target.name)
+    record_render(entry)
+    written = [target] if entry["problem"] is None or options.render == "png" else []
+    return entry, written

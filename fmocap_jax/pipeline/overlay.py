@@ -3,7 +3,8 @@
 `overlay_frame` draws every person of a frame in one z-buffered pass of `render.render_mesh` (so
 people occlude each other by depth) and, optionally, a side view panel to the right: the same
 meshes turned 90 degrees about the image's vertical axis. `FrameWriter` streams the frames to an
-MP4 file (moved into place atomically when closed) or to a folder of PNG files (each atomic).
+MP4 file (moved into place atomically when closed; one size: frames of another size are
+`letterbox`ed into the first's) or to a folder of PNG files (each atomic, each at its own size).
 
 Frames: meshes are given in the image frame of `render.py` (x right, y down, pixels; z = depth in
 pixels along the viewing direction, larger = farther), as `camera.body_camera_to_image` makes them.
@@ -24,7 +25,7 @@ from ..files.atomic_files import OutputWriteError
 from ..files.mesh_export import write_png
 from ..geometry.render import DEFAULT_COLOR, VIEW_BACKGROUND, render_mesh
 
-__all__ = ["FRAME_KINDS", "SIDE_VIEW_MARGIN", "FrameWriter", "overlay_frame", "side_view_vertices"]
+__all__ = ["FRAME_KINDS", "SIDE_VIEW_MARGIN", "FrameWriter", "letterbox", "overlay_frame", "side_view_vertices"]
 
 FRAME_KINDS = ("mp4", "png")
 """What `FrameWriter` writes: one MP4 file, or a folder of PNG files."""
@@ -110,6 +111,30 @@ def overlay_frame(
     return np.concatenate([out, panel], axis=1) if side_view else out
 
 
+def letterbox(image: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """`image` scaled to fit `size` with its aspect ratio kept, centred on black bars.
+
+    Args:
+        image: (h, w, 3) uint8.
+        size: (H, W) of the result, pixels, both >= 1.
+    Returns:
+        (H, W, 3) uint8: the image resized by `min(H / h, W / w)` (area averaging when it shrinks,
+        bilinear when it grows; each side at least 1 pixel), in the middle; the rest black.
+    """
+    height, width = int(size[0]), int(size[1])
+    h, w = image.shape[:2]
+    if (h, w) == (height, width):
+        return np.asarray(image)
+    scale = min(height / h, width / w)
+    new_h, new_w = min(max(1, round(h * scale)), height), min(max(1, round(w * scale)), width)
+    resized = cv2.resize(np.ascontiguousarray(image), (new_w, new_h),
+                         interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_LINEAR)
+    out = np.zeros((height, width, 3), np.uint8)
+    top, left = (height - new_h) // 2, (width - new_w) // 2
+    out[top:top + new_h, left:left + new_w] = resized
+    return out
+
+
 class FrameWriter:
     """Streams (H, W, 3) uint8 BGR frames to an MP4 file or to a folder of PNG files.
 
@@ -118,11 +143,11 @@ class FrameWriter:
       until then no file exists at `out_path` (or an earlier one stays untouched). `discard()`, or
       leaving the `with` block by an exception, removes the temporary file.
     * `kind="png"`: `out_path` is a folder; frame i is written to `{i:06d}.png`, each file
-      atomically, as it arrives.
+      atomically, as it arrives, at its own size.
 
-    The folder (the PNG folder, or the MP4's parent) is created if missing. Every frame must have
-    the size of the first (a `ValueError` otherwise). A video needs at least one frame: closing an
-    MP4 writer that got none raises `ValueError`.
+    The folder (the PNG folder, or the MP4's parent) is created if missing. A video has one size,
+    the first frame's: a frame of another size is `letterbox`ed into it (counted in `letterboxed`).
+    A video needs at least one frame: closing an MP4 writer that got none raises `ValueError`.
     """
 
     def __init__(self, out_path: str | os.PathLike, fps: float, kind: str = "mp4"):
@@ -142,6 +167,9 @@ class FrameWriter:
         self.count = 0
         """Frames written so far."""
         self.frame_shape: tuple[int, ...] | None = None
+        """The first frame's shape (an MP4's size)."""
+        self.letterboxed = 0
+        """Frames of another size than the first, letterboxed into an MP4 (PNGs keep their size)."""
         self.closed = False
         self._video: cv2.VideoWriter | None = None
         # The MP4 being written (unused for PNG folders).
@@ -161,9 +189,9 @@ class FrameWriter:
             raise ValueError(f"frame {self.count}: expected (H, W, 3) uint8 BGR, got {frame.dtype} {frame.shape}")
         if self.frame_shape is None:
             self.frame_shape = frame.shape
-        elif frame.shape != self.frame_shape:
-            raise ValueError(f"frame {self.count} is {frame.shape[1]}x{frame.shape[0]} pixels, the first frame "
-                             f"was {self.frame_shape[1]}x{self.frame_shape[0]}: all frames must have one size")
+        elif frame.shape != self.frame_shape and self.kind == "mp4":
+            frame = letterbox(frame, self.frame_shape[:2])
+            self.letterboxed += 1
         if self.kind == "png":
             write_png(self.path / f"{self.count:06d}.png", frame)
         else:

@@ -9,7 +9,12 @@ Per chunk of `RunOptions.chunk` frames (streamed: only one chunk's images are in
 then, over the records: link people into tracks (`tracking.py`), smooth each track (optional,
 paper section 4.1), write the per-track motion, BVH, meshes and FrankMocap-style pickles
 (`exports.py`), `summary.json`, and optionally render the meshes over the frames (a second pass
-over the input, `overlay.py`).
+over the input, `overlay.py`; a render that fails is recorded in `summary.json` and in the report's
+`problems`, the other outputs stay).
+
+Progress goes to stderr stage by stage (`progress.py`). Ctrl-C stops the run at once, or at its next
+step where the interrupt landed in a callback that swallows it (`progress.InterruptGuard`); the
+finished frames' records stay, so `--resume` continues.
 
 Chunks start at multiples of `chunk`, so a resumed run (`--resume`) recomputes the chunk it was
 stopped in with the same batches as an uninterrupted run and produces the same outputs.
@@ -36,6 +41,7 @@ from ..integration.optimize import FitConfig
 from .detection import Detection
 from .integrate import fit_weights, integrate_people, observation_of
 from .modules import NetworkRegressors, PersonPrediction
+from .progress import InterruptGuard, RunProgress
 from .records import PARAM_FIELDS, FrameRecord, ModuleOutputs, read_frame_record, record_path, write_frame_record
 from .sources import Frame, open_source
 
@@ -47,6 +53,9 @@ EXPORTS = ("obj", "glb", "bvh", "pkl")
 STAGES = ("decode", "detect", "regress", "integrate", "write")
 UNTRAINED_NOTE = ("no {what} weights given: the {what} module is untrained, so each person starts from the "
                   "mean pose and is fitted to the keypoints (paper section 3.4)")
+WRITE_TIMES = "write_s.json"
+"""`DIR/frames/write_s.json`: each frame's record-writing seconds by frame index (a record cannot
+hold the time it takes to write itself); `summary.json` gives them as `timings_s["write"]`."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -132,6 +141,9 @@ class RunReport:
     """Frames found finished and skipped (`--resume`)."""
     seconds: dict[str, float]
     """Wall time per stage (`STAGES`), this run's frames only."""
+    output_seconds: dict[str, float]
+    """Wall time of the stages after the frames: `export` (tracks, BVH, meshes, pickles) and
+    `render` (when asked)."""
     frames_per_second: float
     """Frames processed by this run / the wall time of its per-frame stages (compiling included)."""
     steady_frames_per_second: float
@@ -139,34 +151,29 @@ class RunReport:
     when there was only one chunk."""
     written: list[Path]
     notes: list[str]
+    problems: list[str] = dataclasses.field(default_factory=list)
+    """Outputs that failed while the rest was written (e.g. `render: ...`), one line each; also in
+    `summary.json`. `fmocap run` then exits with code 3."""
+    source: dict = dataclasses.field(default_factory=dict)
+    """What the input held: `kind`, and for a video `frames_expected` (the container's count, or
+    None) and `frames_decoded`; `summary.json`'s `source`."""
 
 
-class _Progress:
-    """A one-line progress bar on stderr: frames done and frames per second."""
+def short_video_note(expected: int | None, decoded: int) -> str | None:
+    """The warning for a video whose container promises more frames than decode, or None."""
+    if expected is None or decoded >= expected:
+        return None
+    return (f"the video ended early: its container says {expected} frames, {decoded} decoded "
+            f"(truncated or damaged file?); the run covers those {decoded}")
 
-    def __init__(self, total: int | None, enabled: bool):
-        self.total, self.enabled, self.start, self.done = total, enabled, time.perf_counter(), 0
-        self.tty = enabled and sys.stderr.isatty()
-        self._last_report = 0
 
-    def update(self, done: int, processed: int) -> None:
-        self.done = done
-        if not self.enabled:
-            return
-        rate = processed / max(time.perf_counter() - self.start, 1e-9)
-        total = "?" if self.total is None else str(self.total)
-        line = f"frames {done}/{total}  {rate:.2f} frames/s"
-        if self.tty:
-            width = 24
-            frac = 0.0 if not self.total else min(done / self.total, 1.0)
-            print(f"\r[{'#' * int(width * frac):<{width}}] {line}", end="", file=sys.stderr, flush=True)
-        elif self.total is None or done - self._last_report >= max(self.total // 10, 1) or done == self.total:
-            print(line, file=sys.stderr, flush=True)
-            self._last_report = done
-
-    def close(self) -> None:
-        if self.tty:
-            print(file=sys.stderr)
+def _read_write_times(out: Path) -> dict[int, float]:
+    """The per-frame record-writing seconds of earlier runs into `out` (`WRITE_TIMES`), or {}."""
+    try:
+        data = json.loads((out / "frames" / WRITE_TIMES).read_text())
+        return {int(k): float(v) for k, v in data.items()}
+    except (OSError, ValueError, TypeError, AttributeError):
+        return {}
 
 
 def _load_regressors(options: RunOptions, model: SmplxModel) -> NetworkRegressors:
@@ -294,46 +301,68 @@ def run_pipeline(
     start = _done_prefix(out, options.chunk) if options.resume else 0
 
     seconds = dict.fromkeys(STAGES, 0.0)
-    progress = _Progress(source.num_frames, options.progress)
+    write_times = _read_write_times(out) if options.resume else {}
     processed, first_chunk = 0, (0, 0.0)
     k = (keypoint_set or OPENPOSE_BODY25_HANDS).num_keypoints
-    try:
-        frames_iter = source.frames(start)
-        while True:
-            t0 = time.perf_counter()
-            chunk: list[Frame] = []
-            for frame in frames_iter:
-                chunk.append(frame)
-                if len(chunk) == options.chunk:
-                    break
-            decode_s = time.perf_counter() - t0
-            seconds["decode"] += decode_s
-            if not chunk:
-                break
-            _process_chunk(chunk, out, model, mode, config, regressors, detect, options, k, seconds, decode_s)
-            if not processed:
-                first_chunk = (len(chunk), sum(seconds.values()))
-            processed += len(chunk)
-            progress.update(start + processed, processed)
-            if len(chunk) < options.chunk:
-                break
-    finally:
-        progress.close()
-        close_detector()
+    with InterruptGuard() as guard:
+        progress = RunProgress(options.progress, check=guard.check)
+        try:
+            try:
+                progress.begin("frames", source.num_frames, "frames", first_step="first chunk", start=start,
+                               detail=(f"resumed at frame {start}; " if start else "") + f"chunks of {options.chunk}")
+                frames_iter = source.frames(start)
+                while True:
+                    t0 = time.perf_counter()
+                    chunk: list[Frame] = []
+                    for frame in frames_iter:
+                        chunk.append(frame)
+                        if len(chunk) == options.chunk:
+                            break
+                    decode_s = time.perf_counter() - t0
+                    seconds["decode"] += decode_s
+                    if not chunk:
+                        break
+                    write_times.update(_process_chunk(chunk, out, model, mode, config, regressors, detect, options,
+                                                      k, seconds, decode_s))
+                    atomic_write_json(out / "frames" / WRITE_TIMES,
+                                      {str(i): round(v, 6) for i, v in sorted(write_times.items())})
+                    if not processed:
+                        first_chunk = (len(chunk), sum(seconds.values()))
+                    processed += len(chunk)
+                    progress.advance(start + processed)
+                    if len(chunk) < options.chunk:
+                        break
+                progress.end()
+            finally:
+                close_detector()
+            source_info = {"kind": source.kind}
+            if source.kind == "video":
+                source_info.update(frames_expected=source.num_frames, frames_decoded=start + processed)
+                short = short_video_note(source.num_frames, start + processed)
+                if short is not None:
+                    progress.close()
+                    warnings.warn(short, stacklevel=2)
+                    notes.append(short)
+
+            from .exports import finalize_run
+
+            outputs = finalize_run(out, model, input_path, options, mode, keypoint_set, notes, source.fps,
+                                   progress=progress, write_times=write_times, source_info=source_info)
+        finally:
+            progress.close()
     per_frame_time = sum(seconds.values())
-
-    from .exports import finalize_run
-
-    written = finalize_run(out, model, input_path, options, mode, keypoint_set, notes, source.fps)
     rate = processed / per_frame_time if per_frame_time > 0 else 0.0
     later_frames, later_time = processed - first_chunk[0], per_frame_time - first_chunk[1]
     return RunReport(out_dir=out, num_frames=start + processed, frames_resumed=start, seconds=seconds,
-                     frames_per_second=rate,
+                     output_seconds=outputs.seconds, frames_per_second=rate,
                      steady_frames_per_second=later_frames / later_time if later_frames and later_time > 0 else rate,
-                     written=written, notes=notes)
+                     written=outputs.written, notes=notes, problems=outputs.problems, source=source_info)
 
 
-def _process_chunk(chunk, out, model, mode, config, regressors, detect, options, k, seconds, decode_s) -> None:
+def _process_chunk(chunk, out, model, mode, config, regressors, detect, options, k, seconds,
+                   decode_s) -> dict[int, float]:
+    """Detect, regress, integrate and write one chunk of frames; adds each stage's time to
+    `seconds`; returns each frame's record-writing seconds by frame index."""
     t0 = time.perf_counter()
     detections: list[list[Detection]] = []
     problems: list[str | None] = []
@@ -373,6 +402,7 @@ def _process_chunk(chunk, out, model, mode, config, regressors, detect, options,
         per_frame[f].append((det, pred, result))
     chunk_seconds = {"decode": decode_s, "detect": t1 - t0, "regress": t2 - t1, "integrate": t3 - t2}
     timings = {stage: round(s / len(chunk), 5) for stage, s in chunk_seconds.items()}  # the chunk's share per frame
+    write_times = {}
     for f, frame in enumerate(chunk):
         entries, meta_people = [], []
         skipped = len(detections[f]) - len(per_frame[f])
@@ -401,4 +431,6 @@ def _process_chunk(chunk, out, model, mode, config, regressors, detect, options,
         meta["people"] = meta_people
         tw = time.perf_counter()
         write_frame_record(out, FrameRecord(meta, _person_arrays(entries, k, model)))
-        seconds["write"] += time.perf_counter() - tw
+        write_times[frame.index] = time.perf_counter() - tw
+        seconds["write"] += write_times[frame.index]
+    return write_times
