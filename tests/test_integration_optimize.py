@@ -157,8 +157,9 @@ def test_gradient_with_respect_to_a_weight(embedded_model_path):
 
     float64, one frame, started from a converged fit (two fits of 20 steps), so that the returned
     point is a minimum: there the implicit-function derivative is exact, and the unrolled one (the
-    derivative of the 20 steps themselves) agrees with it. Measured: -7.0215e-4 (implicit),
-    -7.02434e-4 (unrolled), -7.02435e-4 (finite difference, h = 0.1; -7.0244e-4 at h = 0.5).
+    derivative of the 20 steps themselves) agrees with it. Measured: -3.53414e-4 (implicit),
+    -3.533384e-4 (unrolled), -3.533386e-4 (finite difference, h = 0.1; -3.5315e-4 at h = 0.5, whose
+    truncation error, 5e-4 relative, would use up half the tolerance).
     """
     with jax.enable_x64(True):
         model = fj.load_smplx(embedded_model_path, dtype=jnp.float64)
@@ -174,7 +175,7 @@ def test_gradient_with_respect_to_a_weight(embedded_model_path):
             result = fit_whole_body(model, config, prior, start, frame.observation)
             return jnp.sum(result.whole_body.params.body_pose[20])
 
-        w, h = 100.0, 0.5
+        w, h = 100.0, 0.1
         fd = (float(wrist_after_fit(w + h)) - float(wrist_after_fit(w - h))) / (2 * h)
         grads = {a: float(jax.grad(wrist_after_fit)(w, a)) for a in ("implicit", "unrolled")}
     assert abs(fd) > 1e-5

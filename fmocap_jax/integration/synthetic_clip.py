@@ -5,7 +5,8 @@ body camera (plus pixel noise), and makes regressor-like predictions of them: ev
 by a rotation of `joint_error_deg` about a random axis, the wrists by `wrist_error_deg` (the body
 module's known weakness, paper section 3.3), the hands' global orientations by
 `hand_orient_error_deg`, the fingers by `finger_error_deg`, the shape and camera slightly. It is
-the "recovery" setting of `tests/test_integration.py` and `experiments/bench_integration.py`.
+the "recovery" setting of `tests/test_integration_optimize.py` and `experiments/bench_integration.py`.
+Every random draw has its own key.
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ class SyntheticClip(NamedTuple):
 
 
 def _truth_params(model: SmplxModel, key, dtype) -> tuple[SmplxParams, Array, CropInfo]:
-    keys = jax.random.split(key, 12)
+    keys = jax.random.split(key, 17)  # one key per draw
     u = lambda k, shape, lo, hi: jax.random.uniform(k, shape, dtype, lo, hi)  # noqa: E731
     body = jax.random.normal(keys[0], (21, 3), dtype) * 0.12
     set_ = lambda pose, name, comp, value: pose.at[_J[name] - 1, comp].add(value)  # noqa: E731
@@ -67,16 +68,15 @@ def _truth_params(model: SmplxModel, key, dtype) -> tuple[SmplxParams, Array, Cr
     betas = jax.random.normal(keys[11], (model.num_betas,), dtype) * 0.5
     params = SmplxParams.zeros(model, dtype)._replace(
         global_orient=global_orient, body_pose=body, left_hand_pose=left, right_hand_pose=right, betas=betas)
-    k2 = jax.random.split(keys[11], 4)
-    camera = jnp.stack([u(k2[0], (), 0.8, 1.0), u(k2[1], (), -0.1, 0.1), u(k2[2], (), -0.1, 0.1)])
-    side = u(k2[3], (), 300.0, 600.0)
-    crop = CropInfo(scale_ratio=224.0 / side, top_left=u(k2[3], (2,), 0.0, 200.0))
+    camera = jnp.stack([u(keys[12], (), 0.8, 1.0), u(keys[13], (), -0.1, 0.1), u(keys[14], (), -0.1, 0.1)])
+    side = u(keys[15], (), 300.0, 600.0)
+    crop = CropInfo(scale_ratio=224.0 / side, top_left=u(keys[16], (2,), 0.0, 200.0))
     return params, camera, crop
 
 
 def _frame(model, keypoints: KeypointSet, key, dtype, noise_px, joint_error_deg, wrist_error_deg,
            hand_orient_error_deg, finger_error_deg, missing_fraction):
-    keys = jax.random.split(key, 10)
+    keys = jax.random.split(key, 12)  # one key per draw (per hand for the hands')
     truth, camera, crop = _truth_params(model, keys[0], dtype)
     joints = keypoints_3d(model, full_pose(model, truth), shape_coefficients(truth),
                           tuple(keypoints.model_joint_ids))
@@ -100,9 +100,9 @@ def _frame(model, keypoints: KeypointSet, key, dtype, noise_px, joint_error_deg,
     hands = []
     for i, side in enumerate(HAND_ORDER):
         wrist_global = truth_wrists[i]
-        orient = perturb_rotations(keys[8], matrix_to_axis_angle(wrist_global)[None], hand_orient_error_deg)[0]
+        orient = perturb_rotations(keys[8 + i], matrix_to_axis_angle(wrist_global)[None], hand_orient_error_deg)[0]
         fingers = truth.left_hand_pose if side == "left" else truth.right_hand_pose
-        fingers = perturb_rotations(jax.random.fold_in(keys[9], i), fingers, finger_error_deg)
+        fingers = perturb_rotations(keys[10 + i], fingers, finger_error_deg)
         hands.append(HandPrediction(camera=jnp.asarray([5.0, 0.0, 0.0], dtype),
                                     params=HandParams(global_orient=orient, hand_pose=fingers, betas=truth.betas)))
     truth_wb = WholeBody(params=truth, camera=camera, hands_used=jnp.ones(2, bool))
