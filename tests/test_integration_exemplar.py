@@ -32,7 +32,8 @@ def _random_body_net(key) -> BodyRegressor:
 def test_one_small_adam_step_lowers_the_loss_and_leaves_the_network_alone(embedded_model_path):
     model = fj.load_smplx(embedded_model_path)
     net = _random_body_net(jax.random.PRNGKey(0))
-    frame = jax.tree.map(lambda x: x[0], synthetic_clip(model, jax.random.PRNGKey(1), 1))
+    # frame 0 of 6: the clip program test_integration_optimize uses (synthetic_clip compiles once per frame count)
+    frame = jax.tree.map(lambda x: x[0], synthetic_clip(model, jax.random.PRNGKey(1), 6))
     image = jax.random.normal(jax.random.PRNGKey(2), (64, 64, 3))  # any size runs (global pooling)
     before = np.asarray(net.fc1.weight).copy()
     result = exemplar_fine_tune(model, ExemplarConfig(steps=2, learning_rate=1e-7), net, image,

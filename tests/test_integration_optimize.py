@@ -163,7 +163,8 @@ def test_gradient_with_respect_to_a_weight(embedded_model_path):
     """
     with jax.enable_x64(True):
         model = fj.load_smplx(embedded_model_path, dtype=jnp.float64)
-        frame = jax.tree.map(lambda x: x[0], synthetic_clip(model, jax.random.PRNGKey(3), 1, dtype=jnp.float64))
+        # frame 0 of 2: the clip program test_integration_geometry compiles (one per frame count and dtype)
+        frame = jax.tree.map(lambda x: x[0], synthetic_clip(model, jax.random.PRNGKey(3), 2, dtype=jnp.float64))
         prior = copy_and_paste(model, frame.body, frame.left_hand, frame.right_hand, frame.hands_present)
         start = copy_and_paste(model, frame.body, frame.left_hand, frame.right_hand, frame.hands_present,
                                convert_wrists=False)

@@ -6,11 +6,15 @@ by a rotation of `joint_error_deg` about a random axis, the wrists by `wrist_err
 module's known weakness, paper section 3.3), the hands' global orientations by
 `hand_orient_error_deg`, the fingers by `finger_error_deg`, the shape and camera slightly. It is
 the "recovery" setting of `tests/test_integration_optimize.py` and `experiments/bench_integration.py`.
-Every random draw has its own key.
+
+Every random draw has its own key. The frames are one jit-compiled program that takes the model as an
+argument, so it compiles once per process for each frame count, dtype, keypoint set and error setting
+(~25 s on the 2-core machine), whatever the key and the model (of the same sizes).
 """
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -125,9 +129,15 @@ def synthetic_clip(
 ) -> SyntheticClip:
     """`num_frames` independent synthetic frames (see the module docstring); errors in degrees,
     noise in image pixels; `missing_fraction` of the keypoints get confidence 0."""
-    frame = lambda k: _frame(model, keypoints, k, dtype, noise_px, joint_error_deg, wrist_error_deg,  # noqa: E731
-                             hand_orient_error_deg, finger_error_deg, missing_fraction)
-    return SyntheticClip(*jax.jit(jax.vmap(frame))(jax.random.split(key, num_frames)))
+    settings = tuple(float(x) for x in (noise_px, joint_error_deg, wrist_error_deg, hand_orient_error_deg,
+                                        finger_error_deg, missing_fraction))
+    return SyntheticClip(*_frames(model, jax.random.split(key, num_frames), keypoints, dtype, *settings))
+
+
+@functools.partial(jax.jit, static_argnums=tuple(range(2, 10)))
+def _frames(model, keys, keypoints, dtype, *settings):
+    """`_frame` over a batch of keys, the model an argument (see the module docstring)."""
+    return jax.vmap(lambda k: _frame(model, keypoints, k, dtype, *settings))(keys)
 
 
 def wrist_global_error_deg(estimate: SmplxParams, truth: SmplxParams) -> Float[Array, "2"]:
