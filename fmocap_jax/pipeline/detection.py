@@ -13,6 +13,7 @@ Boxes are `(x, y, w, h)` in image pixels (x right, y down, top-left corner), Fra
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import numpy as np
 
@@ -24,6 +25,7 @@ __all__ = [
     "MIN_BODY_KEYPOINTS",
     "MIN_HAND_KEYPOINTS",
     "Detection",
+    "WorldLandmarks",
     "body_box_from_points",
     "detection_from_keypoints",
     "hand_box_from_points",
@@ -39,6 +41,19 @@ CONFIDENCE_THRESHOLD = 0.05
 """Keypoints below this confidence are treated as missing for boxes (the fit weighs all by confidence)."""
 
 
+class WorldLandmarks(NamedTuple):
+    """A detector's 3D landmarks of one person, metres, in MediaPipe's world frames (axes of an
+    OpenCV camera: x to the image's right, y down, z away from the camera; `mediapipe.md`)."""
+
+    pose: np.ndarray
+    """(33, 4) float64 `(x, y, z, visibility)`: MediaPipe's pose world landmarks, origin at the
+    centre of the hips; visibility in 0..1."""
+    left_hand: np.ndarray | None
+    """(21, 3) float64: the person's left hand's world landmarks (origin near the hand's centre), or
+    None (no hand found)."""
+    right_hand: np.ndarray | None
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Detection:
     """One person in one frame."""
@@ -51,6 +66,8 @@ class Detection:
     """(4,) float64 `(x, y, w, h)`."""
     hand_boxes: tuple[np.ndarray | None, np.ndarray | None]
     """`(left, right)`, each (4,) float64 `(x, y, w, h)` or None (hand not found)."""
+    world_landmarks: WorldLandmarks | None = None
+    """3D landmarks where the detector gives them (MediaPipe), else None."""
 
 
 def _confident(points: np.ndarray) -> np.ndarray:
