@@ -48,7 +48,8 @@ from .sources import Frame, open_source
 __all__ = ["MODES", "DETECTORS", "EXPORTS", "RunOptions", "RunReport", "run_pipeline"]
 
 MODES = ("copy-paste", "optimize")
-DETECTORS = ("openpose", "mediapipe", "none")
+DETECTORS = ("auto", "openpose", "mediapipe", "none")
+DEFAULT_DETECTION_CONFIDENCE = 0.5
 EXPORTS = ("obj", "glb", "bvh", "pkl")
 STAGES = ("decode", "detect", "regress", "integrate", "write")
 UNTRAINED_NOTE = ("no {what} weights given: the {what} module is untrained, so each person starts from the "
@@ -63,9 +64,13 @@ class RunOptions:
     """What `run_pipeline` does (the `fmocap run` options)."""
 
     mode: str = "copy-paste"
-    detector: str = "openpose"
+    detector: str = "auto"
+    """`auto`: `openpose` where `keypoints` is given, else `mediapipe` where it imports (else a
+    one-line error naming the options); or `openpose`, `mediapipe`, `none`."""
     keypoints: Path | None = None
     """OpenPose JSON folder (`--detector openpose`)."""
+    detection_confidence: float = DEFAULT_DETECTION_CONFIDENCE
+    """MediaPipe's person and hand detection threshold, 0..1 (`--detector mediapipe`)."""
     smplx_model: Path | None = None
     """SMPL-X model file; None: the embedded synthetic model."""
     body_checkpoint: Path | None = None
@@ -78,6 +83,8 @@ class RunOptions:
     render: str | None = None
     """None, "mp4" or "png"."""
     side_view: bool = True
+    render_keypoints: bool = False
+    """With `render`: also draw each person's detected keypoints and fitted joints."""
     exports: tuple[str, ...] = ()
     """A subset of `EXPORTS`."""
     extra_joint_regressor: Path | None = None
