@@ -26,7 +26,7 @@ def _make_model(args: argparse.Namespace) -> None:
 def _demo(args: argparse.Namespace) -> None:
     from .pipeline.demo import run_demo
 
-    run_demo(args.out, args.smplx_model, num_frames=args.frames)
+    run_demo(args.out, args.smplx_model, num_frames=args.frames, real_photo=not args.no_real_photo)
     print(f"wrote the clip, three runs' overlay videos, motion, BVH and meshes under {args.out}/")
 
 
@@ -59,6 +59,7 @@ def _run(args: argparse.Namespace) -> int:
         mode=args.mode, detector=args.detector, keypoints=args.keypoints, smplx_model=args.smplx_model,
         body_checkpoint=args.body_checkpoint, hand_checkpoint=args.hand_checkpoint, hand_mean=args.hand_mean,
         fast_hand_boxes=args.fast_hand_boxes, smooth=args.smooth, render=args.render, side_view=not args.no_side_view,
+        render_keypoints=args.render_keypoints, detection_confidence=args.detection_confidence,
         exports=args.export, max_people=args.max_people, resume=args.resume, chunk=args.chunk,
         extra_joint_regressor=args.extra_joint_regressor, hand_pose_dims=args.hand_pose_dims, progress=not args.quiet)
     report = run_pipeline(args.input, args.out, options)
@@ -95,6 +96,8 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--smplx-model", type=Path, default=None,
                       help="an SMPL-X .npz/.pkl file (default: the embedded synthetic model)")
     demo.add_argument("--frames", type=int, default=48, help="length of the synthetic clip (default 48)")
+    demo.add_argument("--no-real-photo", action="store_true",
+                      help="skip the real photo (scikit-image's astronaut through MediaPipe and the fit)")
     demo.set_defaults(func=_demo)
 
     run = sub.add_parser("run", help="motion capture: images or a video in, whole-body SMPL-X motion out")
@@ -102,8 +105,11 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", type=Path, required=True, help="output folder")
     run.add_argument("--mode", choices=("copy-paste", "optimize"), default="copy-paste",
                      help="integration: copy-and-paste (eq. 7-8) or the optimisation (eq. 9) (default copy-paste)")
-    run.add_argument("--detector", choices=("openpose", "mediapipe", "none"), default="openpose",
-                     help="where keypoints and boxes come from (default openpose: --keypoints DIR)")
+    run.add_argument("--detector", choices=("auto", "openpose", "mediapipe", "none"), default="auto",
+                     help="where keypoints and boxes come from (default auto: openpose with --keypoints DIR, "
+                          "else MediaPipe, which also gives 3D landmarks standing in for missing weights)")
+    run.add_argument("--detection-confidence", type=float, default=0.5, metavar="P",
+                     help="MediaPipe's person and hand detection threshold, 0..1 (default 0.5; 0.3 finds more)")
     run.add_argument("--keypoints", type=Path, default=None,
                      help="OpenPose JSON folder (BODY_25 + hands, one *_keypoints.json per frame)")
     run.add_argument("--smplx-model", type=Path, default=None,
@@ -119,6 +125,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--render", choices=("mp4", "png"), default=None,
                      help="draw the meshes over the frames (no OpenGL, no display needed)")
     run.add_argument("--no-side-view", action="store_true", help="render without the side-view panel")
+    run.add_argument("--render-keypoints", action="store_true",
+                     help="with --render: also draw the detected keypoints (dots) and the fitted joints (rings)")
     run.add_argument("--export", type=_exports, default=(), metavar="LIST",
                      help="comma-separated: obj,glb (meshes per frame), bvh (per track), pkl (FrankMocap's layout)")
     run.add_argument("--extra-joint-regressor", type=Path, default=None, metavar="NPY",

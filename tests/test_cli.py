@@ -37,7 +37,8 @@ def test_demo_end_to_end_accuracy_and_outputs(tmp_path, embedded_model_path):
     ~50 mm, hands ~10 mm, 2D ~1.6 px) with room for noise; the optimisation must beat copy-and-paste.
     """
     out = tmp_path / "demo"
-    result = run_cli("demo", "--out", str(out), "--frames", "16", "--smplx-model", str(embedded_model_path))
+    result = run_cli("demo", "--out", str(out), "--frames", "16", "--smplx-model", str(embedded_model_path),
+                     "--no-real-photo")
     assert result.returncode == 0, result.stderr[-2000:]
     assert "body mm" in result.stdout and "optimize_untrained" in result.stdout
     rows = {row["name"]: row for row in json.loads((out / "accuracy.json").read_text())}

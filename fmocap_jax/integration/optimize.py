@@ -18,6 +18,9 @@
   `jax.jacfwd`) and handed to optimistix as the JVP of the residual function (`jax.custom_jvp`), so
   each linearisation stores one matrix and applies it with one product. About 2.5x faster than
   letting autodiff push the n tangents through the residuals.
+* Graduated robustness (`FitConfig.robust_schedule`): the 20 steps may run in stages whose
+  Geman-McClure scale goes from wide to narrow, so a start far from the keypoints (the mean pose, a
+  limb 100 px off) is pulled in before outliers are discounted; the default is one stage.
 * Static structure (`FitConfig`'s switches, the keypoint set, sizes) is compiled in; the weights
   (`FitWeights`) are traced, so new weights reuse the compiled program.
 * Frames with missing keypoints (confidence 0 or non-finite), a missing hand, or no keypoints at
@@ -87,6 +90,12 @@ class FitConfig(eqx.Module):
     """The prior pulling the wrists' global orientation toward the hand modules'."""
     fit_shape: bool = eqx.field(static=True, default=True)
     num_steps: int = eqx.field(static=True, default=LM_STEPS)
+    robust_schedule: tuple[float, ...] = eqx.field(static=True, default=(1.0,))
+    """Graduated robustness: the `num_steps` are split evenly into `len(robust_schedule)` stages, stage
+    i solving with the Geman-McClure scale `robust_schedule[i] * weights.robust_scale` from where the
+    last stage stopped (e.g. `(8, 4, 2, 1)`: 5 steps each at 8x, 4x, 2x and 1x the scale, so errors
+    of 100 px and more pull a limb at first, and outliers count little at the end). `(1.0,)`: one
+    stage at the scale itself. Needs `robust`."""
     adjoint: str = eqx.field(static=True, default="implicit")
     """How gradients of the solution are taken: "implicit" or "unrolled"."""
 
@@ -97,6 +106,11 @@ class FitConfig(eqx.Module):
             raise ValueError(f"adjoint must be 'implicit' or 'unrolled', got {self.adjoint!r}")
         if self.num_steps < 1:
             raise ValueError(f"num_steps must be positive, got {self.num_steps}")
+        stages = len(self.robust_schedule)
+        if stages < 1 or not all(float(m) > 0 for m in self.robust_schedule):
+            raise ValueError(f"robust_schedule must be positive multipliers, got {self.robust_schedule}")
+        if self.num_steps % stages:
+            raise ValueError(f"num_steps ({self.num_steps}) must split evenly into the {stages} robust stages")
 
 
 class FitVariables(NamedTuple):
@@ -308,6 +322,31 @@ def _check_frame(init: WholeBody, observation: KeypointObservation, config: FitC
                          f"and confidence ({k},), got {observation.points.shape} and {observation.confidence.shape}")
 
 
+def _solve(fn, z0: Array, problem: _Problem, config: FitConfig) -> tuple[Array, Array]:
+    """Levenberg-Marquardt for `config.num_steps` steps in `len(config.robust_schedule)` stages
+    (one `optx.least_squares` call per stage, the stages a `lax.scan` so one is compiled); returns
+    the solution and the steps taken."""
+    solver = optx.LevenbergMarquardt(rtol=0.0, atol=0.0, linear_solver=lx.Normal(lx.Cholesky()))
+    adjoint = optx.ImplicitAdjoint() if config.adjoint == "implicit" else optx.RecursiveCheckpointAdjoint()
+    stages = len(config.robust_schedule)
+
+    def stage(z, problem):
+        solution = optx.least_squares(fn, solver, z, args=problem, max_steps=config.num_steps // stages,
+                                      throw=False, adjoint=adjoint)
+        return solution.value, solution.stats["num_steps"]
+
+    if stages == 1:
+        return stage(z0, problem)
+    scales = jnp.asarray(config.robust_schedule, z0.dtype) * problem.weights.robust_scale
+
+    def step(z, scale):
+        weights = eqx.tree_at(lambda w: w.robust_scale, problem.weights, scale)
+        return stage(z, problem._replace(weights=weights))
+
+    z, steps = jax.lax.scan(step, z0, scales)
+    return z, jnp.sum(steps)
+
+
 @jax.jit
 def fit_whole_body(
     model: SmplxModel, config: FitConfig, prior: WholeBody, init: WholeBody, observation: KeypointObservation
@@ -336,11 +375,8 @@ def fit_whole_body(
     z0, unravel = ravel_pytree(y0)
     fn = _residual_function(config, unravel)
 
-    solver = optx.LevenbergMarquardt(rtol=0.0, atol=0.0, linear_solver=lx.Normal(lx.Cholesky()))
-    adjoint = optx.ImplicitAdjoint() if config.adjoint == "implicit" else optx.RecursiveCheckpointAdjoint()
-    solution = optx.least_squares(fn, solver, z0, args=problem, max_steps=config.num_steps, throw=False,
-                                  adjoint=adjoint)
-    y = unravel(solution.value)
+    z, num_steps = _solve(fn, z0, problem, config)
+    y = unravel(z)
     params = _unpack(problem, y, config.fit_shape)
     ids = tuple(config.keypoints.model_joint_ids)
 
@@ -353,8 +389,8 @@ def fit_whole_body(
         reproj_px_init=reproj(init.params, init.camera),
         reproj_px_final=reproj(params, y.camera),
         cost_init=_cost(fn(z0, problem)),
-        cost_final=_cost(fn(solution.value, problem)),
-        num_steps=solution.stats["num_steps"],
+        cost_final=_cost(fn(z, problem)),
+        num_steps=num_steps,
     )
 
 

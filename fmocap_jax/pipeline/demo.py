@@ -13,7 +13,12 @@
      (`pipeline.simulated.SimulatedRegressors`: the truth with the errors of a regressor: 15
      degrees per body joint, 30 at the wrists, 5 for the hands' orientations, 10 per finger joint).
 
-3. An accuracy table against the truth (`pipeline.accuracy.track_accuracy`: body and hand joint
+3. A real photo nobody here made: scikit-image's `astronaut` (an upper-body portrait, shipped with
+   a dependency) through `fmocap run` as a user without weights runs it (MediaPipe detecting, its 3D
+   landmarks standing in for the modules, the optimisation) -> `OUT/astronaut/`, with the overlay
+   and the detected keypoints drawn (`render/`); it prints who was found and how well the fit
+   reprojects. Skipped with a note where MediaPipe is not installed.
+4. An accuracy table against the truth (`pipeline.accuracy.track_accuracy`: body and hand joint
    errors in mm, 2D keypoint error in px, the fit's reprojection error) and each run's frames per
    second (the per-frame stages after the first chunk, which compiles the programs), also written
    to `OUT/accuracy.json`.
@@ -83,8 +88,9 @@ def format_table(rows: list[DemoRow]) -> str:
 
 
 def run_demo(out_dir: str | Path = "demo_output", smplx_model: str | Path | None = None,
-             num_frames: int = DEMO_FRAMES, progress: bool = True) -> list[DemoRow]:
-    """Run the demo (module docstring) and print its table; returns the table's rows."""
+             num_frames: int = DEMO_FRAMES, progress: bool = True, real_photo: bool = True) -> list[DemoRow]:
+    """Run the demo (module docstring) and print its table; returns the table's rows. `real_photo`:
+    step 3 (the astronaut) too."""
     out = Path(out_dir)
     model = load_smplx(smplx_model)
     clip = write_demo_clip(out / "clip", model, num_frames=num_frames)
@@ -109,8 +115,37 @@ def run_demo(out_dir: str | Path = "demo_output", smplx_model: str | Path | None
         rows.append(DemoRow(name, description, accuracy["body_mpjpe_mm"], accuracy["hand_mpjpe_mm"],
                             accuracy["keypoints_px"], _mean_reproj(run_out / "summary.json"),
                             report.steady_frames_per_second))
+    found = run_real_photo(out / "astronaut", model, progress=progress) if real_photo else None
     print(format_table(rows))
     print("(frames/s: the pipeline without networks, as these modules are simulated or untrained; with both "
           "ResNet-50s see experiments/bench_pipeline.py)")
+    if found is not None:
+        print(found)
     atomic_write_json(out / "accuracy.json", [row._asdict() for row in rows])
     return rows
+
+
+def run_real_photo(out: Path, model, progress: bool = True) -> str:
+    """Step 3 of the module docstring; returns the line that says what was found."""
+    import cv2
+    from skimage import data
+
+    try:
+        import mediapipe  # noqa: F401
+    except ImportError:
+        return "real photo: skipped (MediaPipe is not installed; see README)"
+    shutil.rmtree(out, ignore_errors=True)
+    out.mkdir(parents=True)
+    photo = out / "astronaut.png"
+    cv2.imwrite(str(photo), cv2.cvtColor(data.astronaut(), cv2.COLOR_RGB2BGR))
+    print("fmocap demo: astronaut: a real photo (scikit-image), MediaPipe landmarks as the modules, optimised",
+          file=sys.stderr)
+    options = RunOptions(mode="optimize", detector="mediapipe", render="png", render_keypoints=True,
+                         progress=progress)
+    run_pipeline(photo, out / "run", options, model=model)
+    summary = json.loads((out / "run" / "summary.json").read_text())
+    people = summary["frames"][0]["people"]
+    found = ", ".join(f"reprojection {p['reproj_px']:.1f} px ({p['reproj_px'] / p['bbox'][3]:.1%} of its box height)"
+                      for p in people if p["reproj_px"] is not None)
+    return (f"real photo (scikit-image's astronaut, {photo}): {len(people)} person(s) found"
+            + (f": {found}" if found else "") + f"; overlay in {out / 'run' / 'render'}/")

@@ -160,7 +160,7 @@ class RunOutputs(NamedTuple):
 def finalize_run(out: Path, model: SmplxModel, input_path: Path, options, mode: str,
                  keypoint_set: KeypointSet | None, notes: list[str], source_fps: float | None, *,
                  progress: RunProgress | None = None, write_times: dict[int, float] | None = None,
-                 source_info: dict | None = None) -> RunOutputs:
+                 source_info: dict | None = None, modules: dict | None = None) -> RunOutputs:
     """Build every output of a run from its records (see the module docstring).
 
     Args:
@@ -169,6 +169,7 @@ def finalize_run(out: Path, model: SmplxModel, input_path: Path, options, mode: 
       write_times: each frame's record-writing seconds by frame index (`timings_s["write"]` in the
         summary; None where unknown).
       source_info: what the input held (the summary's `source`).
+      modules: what predicted the bodies and hands (the summary's `modules`, `run.module_sources`).
     Returns:
       The files, the stages' seconds and the failed outputs (a failed render is recorded, not raised;
       Ctrl-C is raised after the summary records an interrupted render).
@@ -241,6 +242,7 @@ def finalize_run(out: Path, model: SmplxModel, input_path: Path, options, mode: 
 
     summary = {
         "input": str(input_path), "source": source_info or {}, "mode": mode, "detector": options.detector,
+        "modules": modules or {},
         "keypoint_set": None if keypoint_set is None else keypoint_set.name, "smoothed": bool(options.smooth),
         "notes": notes, "num_frames": len(records),
         "frames": [], "tracks": tracks_summary,
@@ -309,8 +311,12 @@ def _one_line(err: BaseException) -> str:
 
 
 def _render(out, model, input_path, options, records, track_of_person, track_data, fps, progress: RunProgress,
-            record_render) -> tuple[dict, list[Path]]:
+            record_render, keypoint_set: KeypointSet | None = None) -> tuple[dict, list[Path]]:
     """`--render`: the meshes over each frame and a side view (a second pass over the input).
+
+    With `options.render_keypoints` (`--render-keypoints`), each person's detected keypoints and
+    fitted joints (the track's image joints) are drawn over the frame too (`overlay.draw_keypoints`),
+    in `keypoint_set`'s terms; None: the known set with the records' number of keypoints.
 
     Each PNG has its frame's size; an MP4 has the first frame's, other sizes letterboxed into it
     (`overlay.FrameWriter`). A failure (anything but Ctrl-C) ends the render, not the run.
@@ -325,6 +331,13 @@ def _render(out, model, input_path, options, records, track_of_person, track_dat
     from .sources import open_source
 
     faces = np.asarray(model.faces)
+    kset = None
+    if getattr(options, "render_keypoints", False) and records:
+        from ..integration.keypoints import MEDIAPIPE_HOLISTIC
+
+        count = records[0].arrays["keypoints"].shape[-2]
+        kset = keypoint_set or next((s for s in (OPENPOSE_BODY25_HANDS, MEDIAPIPE_HOLISTIC)
+                                     if s.num_keypoints == count), None)
     target = out / ("render.mp4" if options.render == "mp4" else "render")
     entry = {"kind": options.render, "path": target.name, "frames": 0, "problem": None}
     drawable = sum(1 for r in records if r.meta["image_size"] is not None)
@@ -345,12 +358,15 @@ def _render(out, model, input_path, options, records, track_of_person, track_dat
                     break
                 if frame.image is None:
                     continue
-                meshes = []
+                meshes, points = [], []
                 for p in range(records[frame.index].num_people):
                     t, i = track_of_person[(frame.index, p)]
                     (_, verts), = _in_batches(_image_vertices, model, track_data[t][0], [i], batch=1)
                     meshes.append((verts[0], faces))
-                writer.write(overlay_frame(frame.image, meshes, side_view=options.side_view))
+                    if kset is not None:
+                        points.append((track_data[t][0]["keypoints"][i], track_data[t][1][i, :, :2]))
+                writer.write(overlay_frame(frame.image, meshes, side_view=options.side_view,
+                                           keypoints=points, keypoint_set=kset))
                 progress.advance(writer.count)
     except KeyboardInterrupt:
         finish("interrupted (Ctrl-C)")

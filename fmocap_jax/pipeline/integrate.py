@@ -11,7 +11,9 @@ are float32, and optimistix keeps its trust-region step in the default float dty
 x64 would mix float64 into a float32 solve.
 
 The fit's weights follow what ran: an untrained module's prediction (the mean pose or mean hand,
-`modules.py`) is a poor prior, so its prior weights are lowered (`fit_weights`).
+`modules.py`) is a poor prior, MediaPipe's landmarks a rough one, so their prior weights are
+lowered (`fit_weights`), and a start that is not a network's runs the 20 steps with a robust scale
+going from wide to narrow (`robust_schedule`).
 """
 
 from __future__ import annotations
@@ -31,7 +33,8 @@ from ..integration.objective import FitWeights, KeypointObservation, mean_reproj
 from ..integration.optimize import FitConfig, fit_whole_body_frames
 from .modules import PersonPrediction
 
-__all__ = ["FIT_BATCH", "IntegrationResult", "fit_weights", "integrate_people", "observation_of"]
+__all__ = ["FIT_BATCH", "IntegrationResult", "LANDMARK_ROBUST_SCHEDULE", "fit_weights", "integrate_people",
+           "observation_of", "robust_schedule"]
 
 FIT_BATCH = 8
 """People per compiled integration batch (padded)."""
@@ -47,16 +50,33 @@ class IntegrationResult(NamedTuple):
     """The same for the optimisation's start (copy-and-paste without Γ); None in copy-paste mode."""
 
 
-def fit_weights(body_trained: bool, hand_trained: bool) -> FitWeights:
-    """The objective's weights for what ran: `FitWeights()` with trained modules; with an untrained
-    body module the body-pose prior drops to 1 (from 100), with untrained hands the finger prior to 1
-    (from 10) and the hand-orientation prior to 0 (the mean hand has no orientation)."""
+LANDMARK_ROBUST_SCHEDULE = (8.0, 4.0, 2.0, 1.0)
+"""`FitConfig.robust_schedule` of a fit whose body start is not a network's (MediaPipe's landmarks,
+the mean pose): the Geman-McClure scale goes from 8x to 1x over the 20 steps (5 each), so limbs
+far from their keypoints are pulled in before outliers are discounted."""
+
+
+def fit_weights(body_source: str, hand_source: str) -> FitWeights:
+    """The objective's weights for what ran (`NetworkRegressors.body_source` / `hand_source`).
+
+    * networks (`frankmocap_network`, or the demo's `simulated` modules): `FitWeights()`;
+    * MediaPipe's landmarks (`mediapipe_landmarks`): their 3D pose is a real but rough prior
+      (depth from one view, no shape): body-pose prior 10 (from 100), fingers 3 (from 10), the
+      hand orientation prior as with a network;
+    * the mean pose / mean hand (`mean_pose`, `mean_hand`): body-pose prior 1, finger prior 1,
+      hand-orientation prior 0 (the mean hand has no orientation).
+    """
     defaults = FitWeights()
-    return FitWeights(
-        body_pose=defaults.body_pose if body_trained else 1.0,
-        hand_pose=defaults.hand_pose if hand_trained else 1.0,
-        hand_orient=defaults.hand_orient if hand_trained else 0.0,
-    )
+    body = {"mean_pose": 1.0, "mediapipe_landmarks": 10.0}.get(body_source, float(defaults.body_pose))
+    hand = {"mean_hand": 1.0, "mediapipe_landmarks": 3.0}.get(hand_source, float(defaults.hand_pose))
+    orient = 0.0 if hand_source == "mean_hand" else float(defaults.hand_orient)
+    return FitWeights(body_pose=body, hand_pose=hand, hand_orient=orient)
+
+
+def robust_schedule(body_source: str) -> tuple[float, ...]:
+    """`FitConfig.robust_schedule` for a body start from `body_source`: one stage after a network
+    (its start is near the keypoints), `LANDMARK_ROBUST_SCHEDULE` otherwise."""
+    return (1.0,) if body_source in ("frankmocap_network", "simulated") else LANDMARK_ROBUST_SCHEDULE
 
 
 def observation_of(keypoints: np.ndarray, prediction: PersonPrediction) -> KeypointObservation:

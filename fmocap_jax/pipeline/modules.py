@@ -15,11 +15,23 @@ For every detected person (paper section 4.1):
 The networks run batched over all people of a chunk of frames, padded to a multiple of
 `BATCH_QUANTUM` crops so that a handful of compiled shapes serve every chunk.
 
-**Without weights** a module is untrained, so its prediction is replaced by the mean: the body by
-the rest pose standing upright and facing the camera, with the body camera fitted in closed form to
-the torso and leg keypoints (`mean_body_prediction`); each hand by the model's mean hand. Such a
-run is meant to be fitted to the keypoints (the optimisation of paper section 3.4); `modules`
-records what ran for every person.
+The modules are pluggable (`NetworkRegressors.body_source` / `hand_source`, recorded in
+`summary.json`):
+
+* `frankmocap_network`: FrankMocap's networks, where weights are given;
+* `mediapipe_landmarks`: **without weights but with MediaPipe's 3D landmarks** (`landmarks=True`,
+  `--detector mediapipe`), the pose world landmarks give the body pose and the hand world landmarks
+  each hand's fingers and wrist orientation (`regressors.mediapipe`), the body camera fitted in
+  closed form to all confident body keypoints of that posed body (`landmark_body_prediction`);
+* `mean_pose`: otherwise the module is untrained, so its prediction is the mean: the body the rest
+  pose standing upright and facing the camera, its camera fitted to the torso and leg keypoints
+  (`mean_body_prediction`); each hand the model's mean hand.
+
+A module without a network is meant to be fitted to the keypoints (the optimisation of paper
+section 3.4); `modules` records what ran for every person (a person without landmarks falls back
+to the mean).
+
+The demo's simulated modules (`simulated.py`) are a third kind with the same interface.
 """
 
 from __future__ import annotations
@@ -45,6 +57,7 @@ from ..regressors.preprocess import body_crop, hand_crop, unflip_left_hand_outpu
 from ..regressors.outputs import (BodyPrediction, HandPrediction, body_prediction_joints_image,
                                  hand_prediction_from_vector)
 from ..regressors.frankmocap import BodyRegressor, HandRegressor, body_regressor, hand_regressor
+from ..regressors.outputs import body_prediction_to_smplx
 from .detection import Detection, hand_box_from_points
 from .records import ModuleOutputs
 from .sources import Frame
@@ -54,6 +67,7 @@ __all__ = [
     "MEAN_BODY_CAMERA_PARTS",
     "NetworkRegressors",
     "PersonPrediction",
+    "landmark_body_prediction",
     "mean_body_prediction",
     "mean_hand_prediction",
     "module_outputs",
@@ -122,22 +136,102 @@ def mean_body_prediction(
     rows = [i for i, j in enumerate(keypoint_set.joint_ids) if j in wanted]
     ids = tuple(keypoint_set.model_joint_ids[rows].tolist())
     model_xy = (np.asarray(_rest_keypoints(model, ids), np.float64) @ _UPRIGHT.T)[:, :2]
+    rotmats = np.broadcast_to(np.eye(3), (24, 3, 3)).copy()
+    rotmats[0] = _UPRIGHT
+    return BodyPrediction(rotmats=rotmats.astype(np.float32), betas=np.zeros(10, np.float32),
+                          camera=_fit_body_camera(model_xy, keypoints[rows], crop).astype(np.float32))
+
+
+def _fit_body_camera(model_xy: np.ndarray, keypoints: np.ndarray, crop: CropInfo) -> np.ndarray:
+    """The weak-perspective camera `[s, tx, ty]` taking (N, 2) model `(x, y)` (metres, camera
+    frame) onto (N, 3) `(x, y, confidence)` image keypoints: the confidence-weighted least-squares
+    2D scale and translation in the body crop's normalised coordinates (`u / 112 - 1`);
+    `[0.9, 0, 0]` when fewer than two keypoints are usable."""
     ratio, top_left = float(np.asarray(crop.scale_ratio)), np.asarray(crop.top_left, np.float64)
-    image_xy = (keypoints[rows, :2] - top_left) * ratio / 112.0 - 1.0  # normalised crop coordinates
-    weight = np.where(np.isfinite(image_xy).all(axis=1), keypoints[rows, 2], 0.0)
+    image_xy = (keypoints[:, :2] - top_left) * ratio / 112.0 - 1.0  # normalised crop coordinates
+    usable = np.isfinite(image_xy).all(axis=1) & np.isfinite(model_xy).all(axis=1)
+    weight = np.where(usable, np.nan_to_num(keypoints[:, 2]), 0.0)
     camera = np.array([0.9, 0.0, 0.0])
     if np.count_nonzero(weight > 0) >= 2:
         w = weight / weight.sum()
-        mean_m, mean_i = w @ model_xy, w @ np.nan_to_num(image_xy)
-        dm, di = model_xy - mean_m, np.nan_to_num(image_xy) - mean_i
+        model_xy, image_xy = np.nan_to_num(model_xy), np.nan_to_num(image_xy)
+        mean_m, mean_i = w @ model_xy, w @ image_xy
+        dm, di = model_xy - mean_m, image_xy - mean_i
         denom = float(w @ np.sum(dm * dm, axis=1))
         if denom > 1e-12:
             s = max(float(w @ np.sum(dm * di, axis=1)) / denom, 1e-3)
             camera = np.array([s, *(mean_i - s * mean_m)])
-    rotmats = np.broadcast_to(np.eye(3), (24, 3, 3)).copy()
-    rotmats[0] = _UPRIGHT
-    return BodyPrediction(rotmats=rotmats.astype(np.float32), betas=np.zeros(10, np.float32),
-                          camera=camera.astype(np.float32))
+    return camera
+
+
+LANDMARK_MIN_CONFIDENCE = 0.5
+"""Keypoints below this confidence do not place the camera of a landmark-posed body."""
+
+
+@functools.partial(jax.jit, static_argnums=2)
+def _posed_keypoints(model: SmplxModel, rotmats: jax.Array, ids: tuple[int, ...]) -> jax.Array:
+    """(P, N, 3) camera-frame keypoints of P bodies posed by (P, 24, 3, 3) rotations (mean shape)."""
+
+    def one(r):
+        body = BodyPrediction(rotmats=r, betas=jnp.zeros(10, r.dtype), camera=jnp.zeros(3, r.dtype))
+        params = body_prediction_to_smplx(model, body)
+        return keypoints_3d(model, full_pose(model, params), shape_coefficients(params), ids)
+
+    return jax.vmap(one)(rotmats)
+
+
+@jax.jit
+def _landmark_rotmats(model: SmplxModel, pose_world: jax.Array) -> jax.Array:
+    """(P, 24, 3, 3) body rotations from (P, 33, 4) pose world landmarks (`regressors.mediapipe`)."""
+    from ..regressors.mediapipe import body_rotmats_from_world_landmarks
+
+    return jax.vmap(body_rotmats_from_world_landmarks, in_axes=(None, 0, 0))(
+        model, pose_world[..., :3], pose_world[..., 3])
+
+
+def landmark_body_prediction(model: SmplxModel, detections: Sequence[Detection],
+                             crops: Sequence[CropInfo]) -> list[BodyPrediction]:
+    """The body module from MediaPipe's landmarks, for people whose detections carry them.
+
+    The pose: `regressors.mediapipe.body_rotmats_from_world_landmarks` of each person's pose world
+    landmarks. The camera: `[s, tx, ty]` fitted in closed form (as `mean_body_prediction`, but to
+    every body keypoint of confidence `LANDMARK_MIN_CONFIDENCE` or more, the arms and the face
+    included: the body is posed) in each person's body crop. Zero betas.
+
+    Args:
+      model: the body model.
+      detections: P detections, each with `world_landmarks`, all of one keypoint set.
+      crops: their body crops.
+    Returns:
+      P `BodyPrediction`s (numpy float32).
+    """
+    if not detections:
+        return []
+    keypoint_set = detections[0].keypoint_set
+    rows = np.flatnonzero(keypoint_set.part_mask("body") & (keypoint_set.weight_array > 0))
+    ids = tuple(keypoint_set.model_joint_ids[rows].tolist())
+    pose_world = np.stack([np.asarray(d.world_landmarks.pose, np.float32) for d in detections])
+    with jax.enable_x64(False):
+        rotmats = np.asarray(_landmark_rotmats(model, jnp.asarray(pose_world)))
+        points = np.asarray(_posed_keypoints(model, jnp.asarray(rotmats), ids), np.float64)
+    out = []
+    for det, crop, r, xyz in zip(detections, crops, rotmats, points):
+        kp = det.keypoints[rows].copy()
+        kp[:, 2] = np.where(kp[:, 2] >= LANDMARK_MIN_CONFIDENCE, kp[:, 2], 0.0)
+        out.append(BodyPrediction(rotmats=r.astype(np.float32), betas=np.zeros(10, np.float32),
+                                  camera=_fit_body_camera(xyz[:, :2], kp, crop).astype(np.float32)))
+    return out
+
+
+def landmark_hand_prediction(model: SmplxModel, hand_world: np.ndarray, side: str) -> HandPrediction:
+    """A hand module's prediction from the (21, 3) MediaPipe hand world landmarks of the person's
+    `side` hand (`regressors.mediapipe.hand_prediction_from_world_landmarks`; the left hand in the
+    un-flipped convention `copy_and_paste` takes), numpy float32."""
+    from ..regressors.mediapipe import hand_prediction_from_world_landmarks
+
+    with jax.enable_x64(False):
+        pred = hand_prediction_from_world_landmarks(model, jnp.asarray(hand_world, jnp.float32), side)
+    return jax.tree.map(lambda a: np.asarray(a, np.float32), pred)
 
 
 @jax.jit
@@ -217,6 +311,20 @@ class NetworkRegressors:
     body: BodyRegressor | None = None
     hand: HandRegressor | None = None
     fast_hand_boxes: bool = False
+    landmarks: bool = False
+    """Where a network is None, MediaPipe's 3D landmarks (in the detections) stand in for it."""
+
+    @property
+    def body_source(self) -> str:
+        """What predicts the bodies: `frankmocap_network`, `mediapipe_landmarks` or `mean_pose`."""
+        return "frankmocap_network" if self.body is not None else ("mediapipe_landmarks" if self.landmarks
+                                                                   else "mean_pose")
+
+    @property
+    def hand_source(self) -> str:
+        """What predicts the hands: `frankmocap_network`, `mediapipe_landmarks` or `mean_hand`."""
+        return "frankmocap_network" if self.hand is not None else ("mediapipe_landmarks" if self.landmarks
+                                                                   else "mean_hand")
 
     @property
     def body_trained(self) -> bool:
@@ -242,7 +350,7 @@ class NetworkRegressors:
         for slot, i in enumerate(kept):
             f, _, det = people[i]
             info = crops[i][1]
-            modules = ["body_regressor" if self.body is not None else "body_mean_pose"]
+            modules = [self._body_label(det)]
             boxes = list(det.hand_boxes)
             if self.body is not None and (self.fast_hand_boxes or any(b is None for b in boxes)):
                 projected = np.asarray(_hand_joints_image(self.model, bodies[slot], info))
@@ -267,12 +375,19 @@ class NetworkRegressors:
             hand_pred = [mean_hand_prediction(), mean_hand_prediction()]
             hand_crops: list[CropInfo | None] = [None, None]
             present = np.zeros(2, bool)
+            world = people[i][2].world_landmarks if self.landmarks and self.hand is None else None
             for (job_slot, h, crop), pred in zip(hand_jobs, hands):
                 if job_slot == slot:
                     hand_pred[h], present[h] = pred, True
                     hand_crops[h] = None if crop is None else crop[1]
             for h, side in enumerate(("left", "right")):
-                if present[h]:
+                if not present[h]:
+                    continue
+                hand_world = None if world is None else world[1 + h]
+                if hand_world is not None and np.isfinite(hand_world).all():
+                    hand_pred[h] = landmark_hand_prediction(self.model, hand_world, side)
+                    modules.append(f"{side}_hand_mediapipe_landmarks")
+                else:
                     modules.append(f"{side}_hand_regressor" if self.hand is not None else f"{side}_hand_mean")
             outputs = module_outputs(bodies[slot], hand_pred[0], hand_pred[1], self.body is not None,
                                      tuple(hand_crops))
@@ -280,12 +395,26 @@ class NetworkRegressors:
                                          tuple(modules), outputs)
         return out
 
+    def _has_landmarks(self, det: Detection) -> bool:
+        return (self.landmarks and det.world_landmarks is not None
+                and np.isfinite(det.world_landmarks.pose).all())
+
+    def _body_label(self, det: Detection) -> str:
+        if self.body is not None:
+            return "body_regressor"
+        return "body_mediapipe_landmarks" if self._has_landmarks(det) else "body_mean_pose"
+
     def _bodies(self, detections: list[Detection], crops: list[tuple[np.ndarray, CropInfo]]) -> list[BodyPrediction]:
         if not crops:
             return []
         if self.body is None:
-            return [mean_body_prediction(self.model, det.keypoints, det.keypoint_set, info)
-                    for det, (_, info) in zip(detections, crops)]
+            out = [None] * len(detections)
+            posed = [i for i, det in enumerate(detections) if self._has_landmarks(det)]
+            for i, pred in zip(posed, landmark_body_prediction(self.model, [detections[i] for i in posed],
+                                                               [crops[i][1] for i in posed])):
+                out[i] = pred
+            return [pred if pred is not None else mean_body_prediction(self.model, det.keypoints, det.keypoint_set, info)
+                    for pred, det, (_, info) in zip(out, detections, crops)]
         rotmats, betas, camera = (np.asarray(a) for a in body_regressor(self.body, _padded([c for c, _ in crops])))
         return [BodyPrediction(rotmats[i], betas[i], camera[i]) for i in range(len(crops))]
 

@@ -39,13 +39,14 @@ from ..errors import FmocapError
 from ..integration.keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
 from ..integration.optimize import FitConfig
 from .detection import Detection
-from .integrate import fit_weights, integrate_people, observation_of
+from .integrate import fit_weights, integrate_people, observation_of, robust_schedule
 from .modules import NetworkRegressors, PersonPrediction
 from .progress import InterruptGuard, RunProgress
 from .records import PARAM_FIELDS, FrameRecord, ModuleOutputs, read_frame_record, record_path, write_frame_record
 from .sources import Frame, open_source
 
-__all__ = ["MODES", "DETECTORS", "EXPORTS", "RunOptions", "RunReport", "run_pipeline"]
+__all__ = ["MODES", "DETECTORS", "EXPORTS", "RunOptions", "RunReport", "module_sources", "resolve_detector",
+           "run_pipeline"]
 
 MODES = ("copy-paste", "optimize")
 DETECTORS = ("auto", "openpose", "mediapipe", "none")
@@ -54,6 +55,11 @@ EXPORTS = ("obj", "glb", "bvh", "pkl")
 STAGES = ("decode", "detect", "regress", "integrate", "write")
 UNTRAINED_NOTE = ("no {what} weights given: the {what} module is untrained, so each person starts from the "
                   "mean pose and is fitted to the keypoints (paper section 3.4)")
+LANDMARK_NOTE = ("no {what} weights given: MediaPipe's 3D landmarks stand in for the {what} module "
+                 "(FrankMocap's networks need their licensed weights)")
+POOR_FIT_SHARE = 0.05
+"""A person whose final mean reprojection error exceeds this share of its body box's height is
+flagged in `summary.json` (`poor_fit`) and warned about once per run."""
 WRITE_TIMES = "write_s.json"
 """`DIR/frames/write_s.json`: each frame's record-writing seconds by frame index (a record cannot
 hold the time it takes to write itself); `summary.json` gives them as `timings_s["write"]`."""
@@ -104,9 +110,13 @@ class RunOptions:
             raise FmocapError(f"--mode must be one of {', '.join(MODES)}, got {self.mode!r}")
         if self.detector not in DETECTORS:
             raise FmocapError(f"--detector must be one of {', '.join(DETECTORS)}, got {self.detector!r}")
+        if not 0.0 < self.detection_confidence <= 1.0:
+            raise FmocapError(f"--detection-confidence must be in (0, 1], got {self.detection_confidence}")
+        if self.render_keypoints and self.render is None:
+            raise FmocapError("--render-keypoints draws on the render: add --render png or --render mp4")
         if self.detector == "openpose" and self.keypoints is None:
             raise FmocapError("--detector openpose needs --keypoints DIR (OpenPose JSON files, one per frame)")
-        if self.detector != "openpose" and self.keypoints is not None:
+        if self.detector not in ("openpose", "auto") and self.keypoints is not None:
             raise FmocapError(f"--keypoints is for --detector openpose, not {self.detector}")
         if self.detector == "none" and self.body_checkpoint is None:
             raise FmocapError("--detector none needs --body-checkpoint (the boxes then come from nothing but "
@@ -132,7 +142,7 @@ class RunOptions:
     def fingerprint(self, input_path: Path) -> dict:
         """The options that decide the per-frame records (a resumed run must match them)."""
         keys = ("mode", "detector", "keypoints", "smplx_model", "body_checkpoint", "hand_checkpoint", "hand_mean",
-                "fast_hand_boxes", "max_people", "chunk", "hand_pose_dims")
+                "fast_hand_boxes", "max_people", "chunk", "hand_pose_dims", "detection_confidence")
         fp = {k: (None if getattr(self, k) is None else str(getattr(self, k))) for k in keys}
         fp["input"] = str(Path(input_path).resolve())
         return fp
@@ -183,16 +193,33 @@ def _read_write_times(out: Path) -> dict[int, float]:
         return {}
 
 
+def resolve_detector(options: RunOptions) -> RunOptions:
+    """The options with `detector="auto"` made concrete: `openpose` where `--keypoints` is given,
+    else `mediapipe` where it imports; otherwise a one-line `FmocapError` naming the options."""
+    if options.detector != "auto":
+        return options
+    if options.keypoints is not None:
+        return dataclasses.replace(options, detector="openpose")
+    try:
+        import mediapipe  # noqa: F401
+    except ImportError:
+        raise FmocapError("no detector: MediaPipe (the default) is not installed (see README: pip install "
+                          "--no-deps mediapipe==0.10.14 and the project's `detect` extra); or give OpenPose's "
+                          "keypoints with --keypoints DIR, or --detector none with --body-checkpoint") from None
+    return dataclasses.replace(options, detector="mediapipe")
+
+
 def _load_regressors(options: RunOptions, model: SmplxModel) -> NetworkRegressors:
     from ..regressors.frankmocap import load_frankmocap_body, load_frankmocap_hand
 
     body = load_frankmocap_body(options.body_checkpoint) if options.body_checkpoint is not None else None
     hand = (load_frankmocap_hand(options.hand_checkpoint, options.hand_mean)
             if options.hand_checkpoint is not None else None)
-    return NetworkRegressors(model=model, body=body, hand=hand, fast_hand_boxes=options.fast_hand_boxes)
+    return NetworkRegressors(model=model, body=body, hand=hand, fast_hand_boxes=options.fast_hand_boxes,
+                             landmarks=options.detector == "mediapipe")
 
 
-def _make_detector(options: RunOptions, num_frames: int | None) -> tuple[Callable[[Frame], list[Detection] | None], KeypointSet | None, Callable[[], None]]:
+def _make_detector(options: RunOptions, num_frames: int | None, video: bool = False) -> tuple[Callable[[Frame], list[Detection] | None], KeypointSet | None, Callable[[], None]]:
     """`(detect(frame) -> detections or None (no keypoints for it), keypoint set, close)`."""
     if options.detector == "openpose":
         from .openpose import OpenPoseFolder
@@ -203,7 +230,8 @@ def _make_detector(options: RunOptions, num_frames: int | None) -> tuple[Callabl
         from ..integration.keypoints import MEDIAPIPE_HOLISTIC
         from .mediapipe_detector import MediaPipeDetector
 
-        detector = MediaPipeDetector()
+        detector = MediaPipeDetector(static_image_mode=not video,
+                                     min_detection_confidence=options.detection_confidence)
         return (lambda f: detector(f.image)), MEDIAPIPE_HOLISTIC, detector.close
     k = OPENPOSE_BODY25_HANDS.num_keypoints
 
@@ -212,6 +240,16 @@ def _make_detector(options: RunOptions, num_frames: int | None) -> tuple[Callabl
         return [Detection(np.zeros((k, 3)), OPENPOSE_BODY25_HANDS, np.array([0.0, 0.0, w, h]), (None, None))]
 
     return whole_image, None, lambda: None
+
+
+def module_sources(regressors) -> dict[str, str]:
+    """`{"body": ..., "hands": ...}`: what predicts the bodies and the hands (`summary.json`'s
+    `modules`): the regressors' `body_source` / `hand_source`, or for an object with only
+    `body_trained` / `hand_trained`, `frankmocap_network` or the mean."""
+    body = getattr(regressors, "body_source", None)
+    hands = getattr(regressors, "hand_source", None)
+    return {"body": body or ("frankmocap_network" if regressors.body_trained else "mean_pose"),
+            "hands": hands or ("frankmocap_network" if regressors.hand_trained else "mean_hand")}
 
 
 def _check_out_dir(out: Path, fingerprint: dict, resume: bool) -> None:
@@ -278,6 +316,7 @@ def run_pipeline(
       FmocapError: bad input (one line, naming the file).
     """
     options.check()
+    options = resolve_detector(options)
     input_path, out = Path(input_path), Path(out_dir)
     source = open_source(input_path)
     model = load_smplx(options.smplx_model) if model is None else model
@@ -287,17 +326,22 @@ def run_pipeline(
         load_extra_regressor(options.extra_joint_regressor, model.num_vertices)
     if regressors is None:
         regressors = _load_regressors(options, model)
-    detect, keypoint_set, close_detector = _make_detector(options, source.num_frames)
-    notes = [UNTRAINED_NOTE.format(what=what) for what, trained in
-             (("body regressor", regressors.body_trained), ("hand regressor", regressors.hand_trained)) if not trained]
+    detect, keypoint_set, close_detector = _make_detector(options, source.num_frames, source.kind == "video")
+    sources = module_sources(regressors)
+    notes = []
+    for what, key, mean in (("body regressor", "body", "mean_pose"), ("hand regressor", "hands", "mean_hand")):
+        if sources[key] == mean:
+            notes.append(UNTRAINED_NOTE.format(what=what))
+        elif sources[key] == "mediapipe_landmarks":
+            notes.append(LANDMARK_NOTE.format(what=what))
     mode = options.mode
-    if mode == "copy-paste" and not regressors.body_trained:
+    if mode == "copy-paste" and sources["body"] == "mean_pose":
         mode = "optimize"
         notes.append("--mode copy-paste without body weights would paste the mean pose: fitting instead (optimize)")
     config = None
     if keypoint_set is not None:
-        config = FitConfig(weights=fit_weights(regressors.body_trained, regressors.hand_trained),
-                           keypoints=keypoint_set, hand_pose_dims=options.hand_pose_dims)
+        config = FitConfig(weights=fit_weights(sources["body"], sources["hands"]), keypoints=keypoint_set,
+                           hand_pose_dims=options.hand_pose_dims, robust_schedule=robust_schedule(sources["body"]))
     for note in notes:
         print(f"fmocap: note: {note}", file=sys.stderr)
 
@@ -311,6 +355,7 @@ def run_pipeline(
     write_times = _read_write_times(out) if options.resume else {}
     processed, first_chunk = 0, (0, 0.0)
     k = (keypoint_set or OPENPOSE_BODY25_HANDS).num_keypoints
+    state = {"people": 0, "poor_fits": 0}  # over this run's frames: people fitted, poor fits warned about
     with InterruptGuard() as guard:
         progress = RunProgress(options.progress, check=guard.check)
         try:
@@ -330,7 +375,7 @@ def run_pipeline(
                     if not chunk:
                         break
                     write_times.update(_process_chunk(chunk, out, model, mode, config, regressors, detect, options,
-                                                      k, seconds, decode_s))
+                                                      k, seconds, decode_s, state, progress))
                     atomic_write_json(out / "frames" / WRITE_TIMES,
                                       {str(i): round(v, 6) for i, v in sorted(write_times.items())})
                     if not processed:
@@ -353,8 +398,16 @@ def run_pipeline(
 
             from .exports import finalize_run
 
+            if not state["people"] and processed:
+                progress.close()
+                nobody = (f"nobody was found in any of the {processed} frames"
+                          + (f" (MediaPipe at --detection-confidence {options.detection_confidence}: a lower "
+                             "value such as 0.3 finds more people)" if options.detector == "mediapipe" else ""))
+                warnings.warn(nobody, stacklevel=2)
+                notes.append(nobody)
             outputs = finalize_run(out, model, input_path, options, mode, keypoint_set, notes, source.fps,
-                                   progress=progress, write_times=write_times, source_info=source_info)
+                                   progress=progress, write_times=write_times, source_info=source_info,
+                                   modules=sources)
         finally:
             progress.close()
     per_frame_time = sum(seconds.values())
@@ -366,10 +419,16 @@ def run_pipeline(
                      written=outputs.written, notes=notes, problems=outputs.problems, source=source_info)
 
 
+def poor_fit(reproj_px: float | None, body_box) -> bool:
+    """Whether a final reprojection error exceeds `POOR_FIT_SHARE` of the body box's height."""
+    return reproj_px is not None and reproj_px > POOR_FIT_SHARE * max(float(body_box[3]), 1.0)
+
+
 def _process_chunk(chunk, out, model, mode, config, regressors, detect, options, k, seconds,
-                   decode_s) -> dict[int, float]:
+                   decode_s, state, progress) -> dict[int, float]:
     """Detect, regress, integrate and write one chunk of frames; adds each stage's time to
-    `seconds`; returns each frame's record-writing seconds by frame index."""
+    `seconds`, and to `state` the people fitted and the poor fits (the first one warned about);
+    returns each frame's record-writing seconds by frame index."""
     t0 = time.perf_counter()
     detections: list[list[Detection]] = []
     problems: list[str | None] = []
@@ -424,8 +483,18 @@ def _process_chunk(chunk, out, model, mode, config, regressors, detect, options,
             entry.update({name: getattr(wb.params, name) for name in PARAM_FIELDS})
             entry.update((ModuleOutputs.missing() if pred.module_outputs is None else pred.module_outputs)._asdict())
             entries.append(entry)
+            poor = poor_fit(result.reproj_px, det.body_box)
+            if poor:
+                if not state["poor_fits"]:
+                    progress.close()
+                    warnings.warn(f"frame {frame.index} ({frame.name}): a person's fit stays {result.reproj_px:.1f} px "
+                                  f"from its keypoints, over {POOR_FIT_SHARE:.0%} of its box height "
+                                  "(summary.json flags every such person with poor_fit)", stacklevel=2)
+                state["poor_fits"] += 1
+            state["people"] += 1
             meta_people.append({
                 "bbox": _box_list(det.body_box),
+                "poor_fit": poor,
                 "hand_boxes": {side: _box_list(b) for side, b in zip(("left", "right"), pred.hand_boxes)},
                 "modules": [*pred.modules, "copy_and_paste" if mode == "copy-paste" else "optimization"],
                 "reproj_px": None if result.reproj_px is None else round(result.reproj_px, 4),

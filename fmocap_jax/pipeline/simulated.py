@@ -80,6 +80,8 @@ class SimulatedRegressors:
     finger_error_deg: float = 10.0
     body_trained = True
     hand_trained = True
+    body_source = "simulated"
+    hand_source = "simulated"
 
     def predict(self, frames: Sequence[tuple[Frame, Sequence[Detection]]]) -> list[list[PersonPrediction | None]]:
         """As `NetworkRegressors.predict`: per frame, per detection, a `PersonPrediction` or None."""
