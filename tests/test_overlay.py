@@ -219,3 +219,200 @@ def test_writer_argument_errors(tmp_path):
     writer.close()
     with pytest.raises(ValueError, match="closed"):
         writer.write(np.zeros((8, 8, 3), np.uint8))
+
+
+# --------------------------------------------------------------------------------------------------
+# --render-keypoints: detected keypoints, the detector's skeleton, fitted joints, residuals
+# --------------------------------------------------------------------------------------------------
+
+from fmocap_jax.integration.keypoints import MEDIAPIPE_HOLISTIC, OPENPOSE_BODY25_HANDS, KeypointSet  # noqa: E402
+from fmocap_jax.pipeline.overlay import (  # noqa: E402
+    KEYPOINT_COLORS, draw_keypoints, keypoint_bones, keypoint_sides)
+
+KP_SIZE = (480, 640)  # rings of radius 5, dots of radius 3
+SETS = {"openpose": OPENPOSE_BODY25_HANDS, "mediapipe": MEDIAPIPE_HOLISTIC}
+ELBOWS = {"openpose": ("LElbow", "RElbow"), "mediapipe": ("left_elbow", "right_elbow")}
+SHOULDERS = {"openpose": ("LShoulder", "RShoulder"), "mediapipe": ("left_shoulder", "right_shoulder")}
+
+
+def _grey(size=KP_SIZE) -> np.ndarray:
+    return np.full((*size, 3), 60, np.uint8)
+
+
+def _person(kset, confident: dict[str, tuple[float, float]], joints: dict[str, tuple[float, float]] = {}):
+    """Keypoints (all unconfident but `confident`, placed there) and 127 joints (NaN but those of
+    `joints`' keypoints)."""
+    keypoints = np.zeros((kset.num_keypoints, 3))
+    keypoints[:, :2] = 100.0  # somewhere, unconfident
+    joints_xy = np.full((127, 2), np.nan)
+    for name, xy in confident.items():
+        keypoints[kset.keypoint_names.index(name)] = (*xy, 0.9)
+    for name, xy in joints.items():
+        joints_xy[kset.joint_ids[kset.keypoint_names.index(name)]] = xy
+    return keypoints, joints_xy
+
+
+def _pixel(image, xy):
+    """The pixel whose centre is nearest the image-frame point (pixel (i, j) centred at j + 0.5, i + 0.5)."""
+    return image[int(np.floor(xy[1])), int(np.floor(xy[0]))].astype(int)
+
+
+@pytest.mark.parametrize("name", SETS)
+def test_draw_keypoints_dots_rings_residuals_and_bones(name):
+    kset = SETS[name]
+    left, right = ELBOWS[name]
+    shoulder = SHOULDERS[name][0]
+    kp = {left: (200.5, 150.5), right: (420.5, 150.5), shoulder: (200.5, 60.5)}
+    joint = {left: (240.5, 150.5), right: (420.5, 190.5)}  # the fit 40 px off each elbow
+    keypoints, joints_xy = _person(kset, kp, joint)
+    image = _grey()
+    out = draw_keypoints(image, keypoints, joints_xy, kset)
+    assert out.shape == image.shape and out.dtype == np.uint8
+    np.testing.assert_array_equal(image, _grey())  # the input is not modified
+    warm, cool = KEYPOINT_COLORS[("body", "left")], KEYPOINT_COLORS[("body", "right")]
+    # Detected keypoints: filled dots of their side's colour, left warm and right cool.
+    np.testing.assert_array_equal(_pixel(out, kp[left]), warm)
+    np.testing.assert_array_equal(_pixel(out, kp[right]), cool)
+    np.testing.assert_array_equal(_pixel(out, (kp[left][0] + 1, kp[left][1])), warm)  # filled, not a point
+    assert warm[2] > warm[0] and cool[0] > cool[2]  # warm: more red than blue; cool: the reverse
+    # Fitted joints: hollow rings (radius 5 here) of the keypoint's colour around the joint.
+    for name_, colour in ((left, warm), (right, cool)):
+        jx, jy = joint[name_]
+        np.testing.assert_array_equal(_pixel(out, (jx, jy)), 60)  # hollow
+        rows, cols = np.mgrid[:KP_SIZE[0], :KP_SIZE[1]]
+        distance = np.hypot(cols + 0.5 - jx, rows + 0.5 - jy)
+        ring = (distance > 4.5) & (distance < 5.5)
+        near_colour = (np.abs(out.astype(int) - colour).max(axis=2) < 40)
+        assert near_colour[ring].mean() > 0.6
+        assert not (out[(distance < 3)] != 60).any()  # nothing inside the ring
+    # Residuals: a thin line from each ring to its dot (here horizontal and vertical).
+    for x in range(208, 234):
+        assert (_pixel(out, (x + 0.5, 150.5)) != 60).any(), x
+    for y in range(157, 183):
+        assert (_pixel(out, (420.5, y + 0.5)) != 60).any(), y
+    # The detector's skeleton: shoulder to elbow (both confident) of the left side's colour.
+    np.testing.assert_array_equal(_pixel(out, (200.5, 105.5)), warm)
+    # Nothing else: far from every mark the image is untouched.
+    changed = (out != image).any(axis=2)
+    rows, cols = np.nonzero(changed)
+    assert cols.min() >= 190 and cols.max() <= 432 and rows.min() >= 50 and rows.max() <= 200
+    assert not changed[:, 260:405].any()  # between the two elbows' marks
+
+
+@pytest.mark.parametrize("name", SETS)
+def test_low_confidence_keypoints_are_not_drawn(name):
+    kset = SETS[name]
+    left, _ = ELBOWS[name]
+    shoulder = SHOULDERS[name][0]
+    keypoints, joints_xy = _person(kset, {left: (200.5, 150.5), shoulder: (200.5, 60.5)},
+                                   {left: (240.5, 150.5), shoulder: (240.5, 60.5)})
+    image = _grey()
+    keypoints[:, 2] = 0.05  # all below the default threshold
+    np.testing.assert_array_equal(draw_keypoints(image, keypoints, joints_xy, kset), image)
+    keypoints[kset.keypoint_names.index(shoulder), 2] = 0.9  # the shoulder only: no bone, no elbow marks
+    out = draw_keypoints(image, keypoints, joints_xy, kset)
+    changed = (out != image).any(axis=2)
+    assert changed[50:72, 190:252].any() and changed.sum() == changed[50:72, 190:252].sum()
+    # A lower threshold draws the elbow too.
+    assert (draw_keypoints(image, keypoints, joints_xy, kset, min_confidence=0.01) != out).any()
+
+
+@pytest.mark.parametrize("name", SETS)
+def test_nan_keypoints_and_joints_are_skipped(name):
+    kset = SETS[name]
+    left, right = ELBOWS[name]
+    shoulder = SHOULDERS[name][0]
+    keypoints, joints_xy = _person(kset, {left: (200.5, 150.5), right: (420.5, 150.5), shoulder: (200.5, 60.5)})
+    keypoints[kset.keypoint_names.index(shoulder), 0] = np.nan  # no shoulder dot, no bone
+    keypoints[kset.keypoint_names.index(right), 2] = np.nan  # no right elbow
+    keypoints[0, :2] = np.inf
+    keypoints[0, 2] = 1.0
+    image = _grey()
+    out = draw_keypoints(image, keypoints, joints_xy, kset)  # every joint NaN: no rings, no residuals
+    changed = (out != image).any(axis=2)
+    assert changed.any() and changed.sum() == changed[145:157, 195:207].sum()  # the left elbow's dot alone
+    out = draw_keypoints(image, np.full_like(keypoints, np.nan), np.full((127, 3), np.nan), kset)
+    np.testing.assert_array_equal(out, image)
+
+
+@pytest.mark.parametrize("name", SETS)
+def test_every_keypoint_gets_its_part_and_side_colour(name):
+    """Keypoints on a grid 30 px apart (no fitted joints): each keypoint's pixel has its colour,
+    hands included; the hands' colours differ from the arms'."""
+    kset = SETS[name]
+    k = kset.num_keypoints
+    grid = np.stack([30.5 + 30 * (np.arange(k) % 20), 30.5 + 30 * (np.arange(k) // 20)], axis=1)
+    keypoints = np.concatenate([grid, np.ones((k, 1))], axis=1)
+    out = draw_keypoints(_grey(), keypoints, np.full((127, 2), np.nan), kset)
+    sides = keypoint_sides(kset)
+    for i in range(k):
+        part = ("body", "left_hand", "right_hand")[kset.parts[i]]
+        np.testing.assert_array_equal(_pixel(out, grid[i]), KEYPOINT_COLORS[(part, sides[i])], err_msg=kset.keypoint_names[i])
+    assert len(set(KEYPOINT_COLORS.values())) == len(KEYPOINT_COLORS)
+
+
+def test_sizes_scale_with_the_image():
+    kset = OPENPOSE_BODY25_HANDS
+    counts = []
+    for scale in (1, 3):
+        keypoints, joints_xy = _person(kset, {"LElbow": (100.0 * scale, 80.0 * scale)},
+                                       {"LElbow": (140.0 * scale, 80.0 * scale)})
+        image = _grey((240 * scale, 320 * scale))
+        out = draw_keypoints(image, keypoints, joints_xy, kset)
+        assert out.shape == image.shape
+        counts.append((out != image).any(axis=2).sum())
+    assert counts[1] > 4 * counts[0]
+
+
+def test_draw_keypoints_argument_errors():
+    kset = OPENPOSE_BODY25_HANDS
+    keypoints, joints_xy = _person(kset, {})
+    with pytest.raises(ValueError, match="uint8"):
+        draw_keypoints(np.zeros((8, 8, 3), np.float32), keypoints, joints_xy, kset)
+    with pytest.raises(ValueError, match="keypoints must be"):
+        draw_keypoints(_grey(), keypoints[:10], joints_xy, kset)
+    with pytest.raises(ValueError, match="joints_xy"):
+        draw_keypoints(_grey(), keypoints, joints_xy[:50], kset)
+    with pytest.raises(ValueError, match="keypoint_set"):
+        overlay_frame(_grey(), [], keypoints=[(keypoints, joints_xy)])
+
+
+def test_overlay_frame_draws_keypoints_on_the_frame_not_the_side_view():
+    image = _background()
+    mesh = _sphere((80.0, 60.0, 0.0), 25.0)
+    kset = MEDIAPIPE_HOLISTIC
+    # A keypoint at the frame's right edge: its dot must not spill into the side view.
+    keypoints, joints_xy = _person(kset, {"left_elbow": (158.0, 60.0), "left_wrist": (80.5, 60.5)},
+                                   {"left_elbow": (150.0, 60.0), "left_wrist": (85.0, 64.0)})
+    plain = overlay_frame(image, [mesh])
+    marked = overlay_frame(image, [mesh], keypoints=[(keypoints, joints_xy)], keypoint_set=kset)
+    assert marked.shape == plain.shape == (SIZE[0], 2 * SIZE[1], 3)
+    np.testing.assert_array_equal(marked[:, SIZE[1]:], plain[:, SIZE[1]:])  # the side view is untouched
+    np.testing.assert_array_equal(_pixel(marked, (80.5, 60.5)), KEYPOINT_COLORS[("body", "left")])  # over the mesh
+    np.testing.assert_array_equal(marked[:, :SIZE[1]], draw_keypoints(plain[:, :SIZE[1]], keypoints, joints_xy, kset))
+    np.testing.assert_array_equal(overlay_frame(image, [mesh], keypoints=[], keypoint_set=kset), plain)
+
+
+def test_keypoint_bones_and_sides():
+    for kset, bones in ((OPENPOSE_BODY25_HANDS, 24 + 40), (MEDIAPIPE_HOLISTIC, 35 + 40)):
+        pairs = keypoint_bones(kset)
+        assert len(pairs) == len(set(pairs)) == bones
+        assert all(0 <= a < kset.num_keypoints and 0 <= b < kset.num_keypoints and a != b for a, b in pairs)
+        for a, b in pairs:
+            assert kset.parts[a] == kset.parts[b]  # no bone joins a hand to the body
+        touched = {k for pair in pairs for k in pair}
+        assert touched == set(range(kset.num_keypoints))  # every keypoint is on the skeleton
+    names = OPENPOSE_BODY25_HANDS.keypoint_names
+    sides = dict(zip(names, keypoint_sides(OPENPOSE_BODY25_HANDS)))
+    assert (sides["LShoulder"], sides["RHip"], sides["Nose"], sides["MidHip"]) == ("left", "right", "centre", "centre")
+    assert sides["LBigToe"] == "left" and sides["hand_right_wrist"] == "right" and sides["hand_left_pinky4"] == "left"
+    sides = dict(zip(MEDIAPIPE_HOLISTIC.keypoint_names, keypoint_sides(MEDIAPIPE_HOLISTIC)))
+    assert (sides["left_eye"], sides["right_heel"], sides["nose"]) == ("left", "right", "centre")
+    # Another set: bones from the SMPL-X tree (each joint to its nearest ancestor with a keypoint).
+    from fmocap_jax.body import skeleton
+
+    j = {n: i for i, n in enumerate(skeleton.JOINT_NAMES)}
+    custom = KeypointSet("custom", ("hip", "knee", "ankle", "neck", "wrist"),
+                         (j["pelvis"], j["left_knee"], j["left_ankle"], j["neck"], j["left_wrist"]),
+                         (0, 0, 0, 0, 0), (1.0,) * 5)
+    assert set(keypoint_bones(custom)) == {(0, 1), (1, 2), (0, 3), (0, 4)}  # the collar's parent is spine3
