@@ -244,6 +244,44 @@ def test_render_draws_the_mesh_where_it_projects(model, full_run, clip):
     assert (picture[:, 320:] != picture[0, 320]).any(axis=2).sum() > 500  # the side view shows the person
 
 
+def test_render_keypoints_marks_the_detections_and_the_fit(model, full_run, clip, tmp_path):
+    """`render_keypoints`: the same render (resumed from the full run's records, so no fitting) with
+    each frame's detected keypoints and fitted joints drawn over it: only near those, never on the
+    side view."""
+    from fmocap_jax.pipeline.overlay import KEYPOINT_COLORS
+
+    reference, _ = full_run
+    out = tmp_path / "out"
+    shutil.copytree(reference, out, ignore=shutil.ignore_patterns("render", "meshes", "mocap"))
+    report = run_pipeline(clip.video, out, _options(clip, render="png", render_keypoints=True, resume=True),
+                          regressors=NetworkRegressors(model), model=model)
+    assert report.frames_resumed == NUM_FRAMES and report.problems == []
+    i = 5
+    plain = cv2.imread(str(reference / "render" / f"{i:06d}.png")).astype(int)
+    marked = cv2.imread(str(out / "render" / f"{i:06d}.png")).astype(int)
+    assert marked.shape == plain.shape == (240, 640, 3)
+    np.testing.assert_array_equal(marked[:, 320:], plain[:, 320:])  # the side view is untouched
+    track = read_track(out / "tracks" / "track_000.npz")
+    keypoints = track["keypoints"][i]
+    confident = keypoints[:, 2] >= 0.1
+    assert confident.sum() > 20
+    changed = (marked[:, :320] != plain[:, :320]).any(axis=2)
+    rows, cols = np.mgrid[:240, :320]
+    kset = OPENPOSE_BODY25_HANDS
+    fitted = track["joints_image"][i][kset.model_joint_ids[confident & (kset.weight_array > 0)]]
+    marks = np.concatenate([keypoints[confident, :2], fitted])
+    near = np.zeros_like(changed)
+    for x, y in marks:
+        near |= np.hypot(cols + 0.5 - x, rows + 0.5 - y) < 8
+    segments = np.zeros_like(changed, np.uint8)  # bones and residuals run between marks
+    for a, b in ((a, b) for a in keypoints[confident, :2] for b in marks):
+        cv2.line(segments, tuple(np.floor(a).astype(int)), tuple(np.floor(b).astype(int)), 1, 5)
+    assert changed.sum() > 200 and not changed[~(near | segments.astype(bool))].any()
+    colours = set(map(tuple, marked[:, :320].reshape(-1, 3)))
+    for side in ("left", "right"):  # both sides' dots are there
+        assert tuple(KEYPOINT_COLORS[("body", side)]) in colours
+
+
 def test_folder_input_skips_non_images_and_links_several_people(model, clip, tmp_path):
     images, keypoints = tmp_path / "images", tmp_path / "keypoints"
     images.mkdir()
@@ -357,13 +395,14 @@ def test_bad_inputs_exit_2_with_one_line(tmp_path, capsys, clip, embedded_model_
     _one_line_error(capsys, ["run", video, "--keypoints", kp, "--export", "fbx", "--out", out], "fbx")
 
 
-def test_mediapipe_detector_without_mediapipe_exits_2(tmp_path, capsys, clip):
-    import importlib.util
-
-    if importlib.util.find_spec("mediapipe") is not None:
-        pytest.skip("mediapipe is installed here")
+def test_without_mediapipe_the_default_detector_is_a_one_line_error_naming_the_options(tmp_path, capsys, clip,
+                                                                                        monkeypatch):
+    monkeypatch.setitem(sys.modules, "mediapipe", None)  # makes `import mediapipe` fail
     _one_line_error(capsys, ["run", str(clip.video), "--detector", "mediapipe", "--out", str(tmp_path / "o")],
                     "mediapipe")
+    err = _one_line_error(capsys, ["run", str(clip.video), "--out", str(tmp_path / "o2")], "--keypoints")
+    assert "MediaPipe" in err and "--detector none" in err
+    assert not (tmp_path / "o2" / "frames").exists()
 
 
 def test_a_corrupt_keypoint_file_skips_its_frame_only(model, clip, tmp_path):

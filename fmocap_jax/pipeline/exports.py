@@ -266,7 +266,7 @@ def finalize_run(out: Path, model: SmplxModel, input_path: Path, options, mode: 
             atomic_write_json(out / "summary.json", summary)
 
         entry, files = _render(out, model, input_path, options, records, track_of_person, track_data, fps,
-                               progress, record_render)
+                               progress, record_render, keypoint_set=keypoint_set)
         written += files
         if entry["problem"] is not None:
             problems.append(f"render: {entry['problem']}")
