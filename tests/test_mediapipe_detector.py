@@ -1,5 +1,6 @@
-"""Tests of the MediaPipe detector: the landmark mapping everywhere; the real models where mediapipe
-imports (`make test` runs this file again in .venv-detect, which has it).
+"""Tests of the MediaPipe detector: the landmark mapping, image conversion, search windows, regions
+and the video filter everywhere; the real models where mediapipe imports (`make test` runs this
+file again in .venv-detect, which has it). Real photos with several people: test_mediapipe_real_photos.py.
 
 Real images: scikit-image's astronaut (512 x 512, shipped inside the package, no download), an
 upper-body portrait; its face, nose and shoulders were located once by eye. Its hands are not
@@ -123,6 +124,68 @@ def test_mapping_rejects_bad_shapes_and_counts():
         mpd.assign_hands([np.zeros((21, 2))] * 3, ["Left"] * 3, np.zeros((2, 2)))
 
 
+def test_images_convert_to_bgr_uint8():
+    rng = np.random.default_rng(1)
+    bgr = rng.integers(0, 256, (4, 5, 3), dtype=np.uint8)
+    assert mpd.as_bgr_uint8(bgr) is not None and np.array_equal(mpd.as_bgr_uint8(bgr), bgr)
+    bgra = np.concatenate([bgr, np.full((4, 5, 1), 7, np.uint8)], axis=2)
+    np.testing.assert_array_equal(mpd.as_bgr_uint8(bgra), bgr)
+    gray = bgr[:, :, 0]
+    np.testing.assert_array_equal(mpd.as_bgr_uint8(gray), np.repeat(gray[:, :, None], 3, axis=2))
+    np.testing.assert_array_equal(mpd.as_bgr_uint8(gray[:, :, None]), mpd.as_bgr_uint8(gray))
+    np.testing.assert_array_equal(mpd.as_bgr_uint8(bgr.astype(np.uint16) * 257), bgr)  # 16-bit: high byte
+    for bad in (np.zeros((4, 5, 2), np.uint8), np.zeros((0, 5, 3), np.uint8), np.zeros((4, 5, 3, 1), np.uint8)):
+        with pytest.raises(ValueError, match="shape"):
+            mpd.as_bgr_uint8(bad)
+    with pytest.raises(ValueError, match="dtype"):
+        mpd.as_bgr_uint8(np.zeros((4, 5, 3), np.float64))
+
+
+def test_region_from_alignment_points():
+    """MediaPipe's rule: centred on the hip centre, 2.5 radii across, turned so the top is up."""
+    roi = mpd.roi_from_points((100.0, 200.0), (100.0, 120.0))  # upright: the top above the hips
+    assert roi == pytest.approx((100.0, 200.0, 2.5 * 80.0, 0.0))
+    lying = mpd.roi_from_points((100.0, 200.0), (180.0, 200.0))  # the top to the image's right
+    assert lying.size == pytest.approx(200.0) and lying.rotation == pytest.approx(np.pi / 2)
+    upside_down = mpd.roi_from_points((0.0, 0.0), (0.0, 10.0))
+    assert abs(upside_down.rotation) == pytest.approx(np.pi)
+
+
+def test_search_windows_cover_the_image_at_two_scales():
+    assert mpd.search_windows(512, 512) == [(0, 0, 512, 512)]  # small: the whole image only
+    windows = mpd.search_windows(720, 1280)
+    assert windows[0] == (0, 0, 1280, 720)
+    squares = windows[1:]
+    assert {x1 - x0 for x0, y0, x1, y1 in squares} == {640} and all(x1 - x0 == y1 - y0 for x0, y0, x1, y1 in squares)
+    assert min(w[0] for w in squares) == 0 and max(w[2] for w in squares) == 1280
+    assert min(w[1] for w in squares) == 0 and max(w[3] for w in squares) == 720
+    portrait = mpd.search_windows(1080, 810)
+    assert len(portrait) == 7 and {x1 - x0 for x0, _, x1, _ in portrait[1:]} == {540}
+
+
+def test_pose_confidences_drop_invisible_and_outside_landmarks():
+    pose = np.array([[50, 50, 0, 0.9], [50, 50, 0, 0.49], [-1, 50, 0, 0.9], [-10, 50, 0, 0.9],
+                     [50, 103, 0, 0.8], [50, 110, 0, 0.8], [np.nan, 5, 0, 0.9]], np.float64)
+    # 100 x 200 image (H 100): the margin is 2% of each side (4 px in x, 2 px in y).
+    np.testing.assert_array_equal(mpd.pose_confidences(pose, (100, 200, 3)), [0.9, 0, 0.9, 0, 0, 0, 0])
+
+
+def test_video_filter_follows_constant_motion_without_lag():
+    rng = np.random.default_rng(2)
+    base = rng.uniform(0, 100, (33, 2))
+    person = None
+    for frame in range(12):
+        pose = np.column_stack([base + [3.0 * frame, 0.0], np.zeros(33), np.full(33, 0.9)])
+        new = mpd._Person(0.9, pose, np.zeros((33, 4)), np.array([[50.0 + 3 * frame, 80.0], [50.0 + 3 * frame, 20.0]]))
+        person = new if person is None else mpd._smoothed(new, person)
+    np.testing.assert_allclose(person.pose[:, :2], base + [33.0, 0.0], atol=0.5)
+    flicker = mpd._smoothed(mpd._Person(0.9, np.column_stack([base, np.zeros(33), np.full(33, 0.3)]), np.zeros((33, 4)),
+                                        np.zeros((2, 2))),
+                            mpd._Person(0.9, np.column_stack([base, np.zeros(33), np.full(33, 0.9)]), np.zeros((33, 4)),
+                                        np.zeros((2, 2))))
+    assert np.all(flicker.pose[:, 3] > mpd.MIN_VISIBILITY)  # one low frame does not drop a landmark
+
+
 def test_without_mediapipe_the_detector_is_a_one_line_error(monkeypatch):
     monkeypatch.setitem(sys.modules, "mediapipe", None)  # makes `import mediapipe` fail
     with pytest.raises(FmocapError, match="`detect` extra") as info:
@@ -180,8 +243,10 @@ def test_pixel_coordinates_follow_width_and_mirroring(detector, astronaut_bgr):
     wide = np.full((512, 768, 3), 200, np.uint8)  # grey margin on the right: W != H
     wide[:, :512] = astronaut_bgr
     np.testing.assert_allclose(detector(wide)[0].keypoints[0, :2], nose, atol=8.0)
+    # The landmark model is not exactly mirror-symmetric: ~3 px from one pass, ~11 px after the
+    # search's second pass (its region from the first pass's landmarks).
     mirrored = detector(np.ascontiguousarray(astronaut_bgr[:, ::-1]))[0].keypoints[0, :2]
-    np.testing.assert_allclose(mirrored, [512 - nose[0], nose[1]], atol=8.0)
+    np.testing.assert_allclose(mirrored, [512 - nose[0], nose[1]], atol=14.0)
 
 
 def test_blank_image_has_no_person(detector):
@@ -196,11 +261,13 @@ def test_video_mode_tracks_a_still_person(astronaut_bgr):
     np.testing.assert_allclose(noses, noses[[0, 0, 0]], atol=8.0)  # tracking re-crops: a few px
 
 
-def test_detector_rejects_non_bgr_and_refuses_after_close(astronaut_bgr):
+def test_detector_rejects_other_images_and_refuses_after_close(astronaut_bgr):
     pytest.importorskip("mediapipe")
     det = mpd.MediaPipeDetector()
-    with pytest.raises(ValueError, match="uint8 BGR"):
-        det(astronaut_bgr[:, :, 0])
+    with pytest.raises(ValueError, match="shape"):
+        det(astronaut_bgr[:, :, :2])
+    with pytest.raises(ValueError, match="dtype"):
+        det(astronaut_bgr.astype(np.float32))
     det.close()
     det.close()  # closing again does nothing
     with pytest.raises(ValueError, match="closed"):

@@ -1,10 +1,59 @@
-"""The optional MediaPipe detector (`fmocap run --detector mediapipe`): one person's body and hand
-keypoints per image, in `MEDIAPIPE_HOLISTIC` order.
+"""The optional MediaPipe detector (`fmocap run --detector mediapipe`): every visible person's body
+and hand keypoints per image, in `MEDIAPIPE_HOLISTIC` order, with MediaPipe's 3D world landmarks.
 
-It runs MediaPipe's legacy `mp.solutions` pose and hands models (mediapipe 0.10.14, the project's
-`detect` extra; their model_complexity=1 models ship inside the wheel, so nothing is downloaded).
-Pose finds at most one person per image; hands finds up to two hands anywhere in the image. The
-hands are then given to the body's wrists:
+Route: MediaPipe's own calculator graphs, run person by person. mediapipe 0.10.14's legacy
+`mp.solutions.pose.Pose` finds at most one person (it keeps the first BlazePose detection), and
+OpenCV's dnn cannot load the detector model (DENSIFY). But the wheel registers the graphs that
+`Pose` is built of, and `solution_base.SolutionBase` runs any graph of them, offline, with the
+models already in the wheel: nothing is downloaded and no package is added. So this module builds
+two small graphs:
+
+* `PoseDetectionCpu`: the BlazePose person detector, ALL its detections (after its own
+  non-maximum suppression), each with its two alignment points (hip centre, top of the body's
+  circle);
+* `PoseLandmarkByRoiCpu`: the pose landmark model (model_complexity=1, "full") on a given rotated
+  square region of the full image. MediaPipe crops and rotates that region to 256 x 256 itself and
+  projects the landmarks back to full-image coordinates, so no coordinate is mapped by hand (a
+  region of a crop gives the same landmarks as the same region of the image, to 1e-4 px).
+
+Search (every image in static mode): the detector on the whole image (letterboxed by the graph to
+224 x 224) and, for images at least `2 * MIN_WINDOW` long, on squares of side min(short side,
+long side / 2) overlapping by half (`search_windows`: 7 windows on 1280 x 720 and 810 x 1080),
+where people too small for the whole image's 224 pixels are seen twice as large. Detections, most
+confident first: one whose alignment points are a found person's is skipped; otherwise the landmark
+model runs on its region (`roi_from_points`, MediaPipe's rule: 2.5 radii, turned upright), then once
+more on the region of those landmarks' own alignment points (as MediaPipe's tracking does; it
+repairs coarse regions from the small windows), and the result is a new person unless the median
+distance of its 33 landmarks to a found person's is below `SAME_PERSON` of its size (duplicates:
+the more confident detection, tried first, is kept).
+
+Figures (measured here; the old route is legacy `Pose` + `Hands` on the whole image):
+
+| photo | old route | this route | seconds (wall on the loaded 2-core machine, load ~6.7; CPU) |
+|---|---|---|---|
+| zidane.jpg 1280 x 720, two men | none at 0.5 | 2 (noses x 612, 991) | 1.9; 1.1 |
+| bus.jpg 810 x 1080 | 1 | 2 (the two whole men in front) | 1.9; 1.2 |
+| astronaut 512 x 512 | 1 | 1 | 0.24; 0.24 |
+| grace_hopper 512 x 600 | 1 | 1 | 0.3; 0.2 |
+| coffee, uniform grey | 0 | 0 | 0.1; 0.06 |
+
+Per call (CPU): detector ~0.05 s, landmark model ~0.07 s, Hands ~0.17 s (per person region).
+Not found: bus.jpg's third man (walking out on the right, his face cut by the image edge): the
+BlazePose detector keys on the face and scores him 0.28 in one window only, and the landmark model
+finds him (presence >= 0.5) only on some hand-placed regions, so nothing reliable reaches him; the
+person cut by the left edge is not found either. Where two people overlap (zidane.jpg's pointing
+arm) the landmark model may put one person's wrist on the other's arm.
+`min_detection_confidence` defaults to 0.3 (`DEFAULT_DETECTION_CONFIDENCE`): zidane's man on the
+right scores 0.38 on the whole image, 0.5-0.7 in windows.
+
+Confidence: pose landmarks with visibility below `MIN_VISIBILITY` or farther than `IMAGE_MARGIN`
+outside the image get confidence 0 (the fit never sees them); others carry their visibility. A
+person with fewer than `MIN_CONFIDENT_LANDMARKS` confident pose landmarks is not returned
+(counted in `people_rejected`).
+
+Hands, per person: MediaPipe Hands (static mode, up to 2 hands) on the square around the person's
+pose landmarks, `HAND_REGION_SCALE` times larger, padded black beyond the image (skipped where
+neither pose wrist is confident). The hands found are given to this person's wrists:
 
 * Handedness: MediaPipe's hand label assumes a mirrored (selfie) image, so for a normal camera
   image its "Left" is the person's right hand and "Right" the person's left (`unmirrored_side`).
@@ -14,10 +63,27 @@ hands are then given to the body's wrists:
   the pose's wrist of its side wins (ties: the one that agrees with more un-mirrored labels). It
   keeps hands and body consistent even where the pose itself swaps left and right (a person seen
   from behind). A hand whose wrist lies more than `MAX_WRIST_GAP` hand sizes from its pose wrist
-  is dropped as not this person's.
+  is dropped as not this person's (counted in `hands_dropped`: a neighbour's hand in the region).
 
-Confidences: pose landmarks carry their visibility, detected hand landmarks 1, missing hands 0.
+Detected hand landmarks have confidence 1 (0 outside the image), missing hands 0.
 `holistic_keypoints` is that mapping on plain arrays, usable without mediapipe.
+
+World landmarks (`Detection.world_landmarks`): the pose's 33 `(x, y, z, visibility)` in metres from
+the landmark graph (origin at the hips' centre), each hand's 21 `(x, y, z)` from Hands'
+`multi_hand_world_landmarks`, given to the same side as its 2D landmarks.
+
+Video (`static_image_mode=False`): each person found is followed: the landmark model runs on the
+region of its previous frame's alignment points (MediaPipe's own tracking rule, per person, so
+no `Pose(static_image_mode=False)` instance, which tracks one stream, is needed), and its
+landmarks are filtered (`_smoothed`: an alpha-beta filter of the pixel positions, no lag at
+constant speed, and an exponential average of the visibilities, so landmarks near
+`MIN_VISIBILITY` do not flicker). The search reruns every `redetect_every` frames, when a
+followed person is lost (presence below `MIN_PRESENCE`) and while nobody is followed; it skips
+the people followed. Measured on bus.jpg shifted 3 px per frame (10 frames): 2 people in every
+frame, each person's median keypoint shift within 2 px of 3 px per frame, frame-to-frame body box
+width changes under 9%; a followed frame costs ~0.25 s CPU per person (landmarks + Hands), the
+search frame ~1 s. Static search on every frame instead was jumpier (zidane: box widths 208-476 px
+for the same man versus 435-495 followed).
 
 Quiet: mediapipe 0.10.14's native code logs through absl before `absl::InitializeLog()`, which goes
 straight to the process's stderr whatever GLOG_minloglevel, TF_CPP_MIN_LOG_LEVEL or
@@ -30,30 +96,44 @@ chatter (`is_native_noise`: absl/glog INFO and WARNING lines, TFLite's "Created 
 XNNPACK delegate" and absl's "All log messages before absl::InitializeLog()") is written to stderr;
 error and fatal lines (`E...`, `F...`) and anything else stay. The protobuf deprecation warning
 alone is filtered out of Python's warnings.
+
+Inputs: (H, W, 3) BGR, (H, W, 4) BGRA or (H, W) grayscale images, uint8 or uint16
+(`as_bgr_uint8`).
 """
 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
+import math
 import os
 import re
 import sys
 import tempfile
 import warnings
 from collections.abc import Iterator, Sequence
+from typing import NamedTuple
 
 import numpy as np
 
 from ..errors import FmocapError
 from ..integration.keypoints import MEDIAPIPE_HOLISTIC
-from .detection import Detection, detection_from_keypoints
+from .detection import Detection, WorldLandmarks, detection_from_keypoints
 
 __all__ = [
+    "DEFAULT_DETECTION_CONFIDENCE",
+    "IMAGE_MARGIN",
     "MAX_WRIST_GAP",
+    "MIN_CONFIDENT_LANDMARKS",
+    "MIN_VISIBILITY",
     "MediaPipeDetector",
+    "as_bgr_uint8",
     "assign_hands",
     "holistic_keypoints",
     "is_native_noise",
+    "pose_confidences",
+    "roi_from_points",
+    "search_windows",
     "unmirrored_side",
 ]
 
@@ -64,7 +144,33 @@ POSE_WRISTS = (15, 16)
 MAX_WRIST_GAP = 1.5
 """Largest distance between a hand's wrist landmark and its pose wrist, in hand sizes (the larger
 side of the bounding box of the hand's landmarks); farther hands are dropped."""
+DEFAULT_DETECTION_CONFIDENCE = 0.3
+"""Default score a BlazePose person detection needs (module docstring: zidane's man on the right
+scores 0.38 on the whole image)."""
+MIN_VISIBILITY = 0.5
+"""Pose landmarks less visible than this get confidence 0 in the keypoints."""
+IMAGE_MARGIN = 0.02
+"""Pose and hand landmarks farther outside the image than this fraction of its width / height
+get confidence 0."""
+MIN_CONFIDENT_LANDMARKS = 6
+"""Confident pose landmarks a person needs to be returned (fewer: counted in `people_rejected`)."""
+MIN_PRESENCE = 0.5
+"""The pose landmark model's presence score a person (found or tracked) needs (MediaPipe's default
+`min_tracking_confidence`)."""
+MIN_WINDOW = 320
+"""The search's windows are at least this many pixels across (smaller images: the whole image only)."""
+SAME_PERSON = 0.25
+"""Two pose results are one person when the median distance of their 33 landmarks is below this
+fraction of the smaller one's size (hip centre to the top of its body circle)."""
+SMOOTH_POSITION = 0.6
+SMOOTH_VELOCITY = 0.2
+SMOOTH_VISIBILITY = 0.4
+"""Video mode's filter of followed people's landmarks (`_smoothed`): the weights of the new
+measurement in the position, the velocity and the visibility."""
+HAND_REGION_SCALE = 1.25
+"""A person's hand search region: the square on its pose landmarks' box, this much larger."""
 _SIDES = ("left", "right")
+_FILL = 0  # the padding of square crops: black, as MediaPipe's own letterboxing
 _NATIVE_NOISE = re.compile(
     rb"[IW]\d{4} [\d:.]+ +\d+ [^\]\s]+:\d+\] "  # absl / glog INFO and WARNING lines
     rb"|INFO: Created TensorFlow Lite XNNPACK delegate for CPU\."
@@ -182,18 +288,190 @@ def holistic_keypoints(pose: np.ndarray, hands: Sequence[np.ndarray], labels: Se
     return keypoints
 
 
+
+
+def as_bgr_uint8(image: np.ndarray) -> np.ndarray:
+    """An (H, W, 3) uint8 BGR image from (H, W, 3) BGR, (H, W, 4) BGRA (alpha dropped), (H, W) or
+    (H, W, 1) grayscale, in uint8 or uint16 (the high byte kept)."""
+    array = np.asarray(image)
+    if array.dtype == np.uint16:
+        array = (array >> 8).astype(np.uint8)
+    elif array.dtype != np.uint8:
+        raise ValueError(f"expected a uint8 or uint16 BGR, BGRA or grayscale image, got dtype {array.dtype}")
+    if array.ndim == 2:
+        array = array[:, :, None]
+    if array.ndim != 3 or array.shape[2] not in (1, 3, 4) or array.shape[0] < 1 or array.shape[1] < 1:
+        raise ValueError(f"expected an (H, W, 3) BGR, (H, W, 4) BGRA or (H, W) grayscale uint8 image, "
+                         f"got shape {array.shape}")
+    if array.shape[2] == 1:
+        array = np.repeat(array, 3, axis=2)
+    return array[:, :, :3]
+
+
+class _Roi(NamedTuple):
+    """A rotated square region of an image, pixels: centre, side, rotation (radians, MediaPipe's
+    sign: the region's up direction turned clockwise from the image's)."""
+
+    cx: float
+    cy: float
+    size: float
+    rotation: float
+
+
+def roi_from_points(centre, top, scale: float = 1.25) -> _Roi:
+    """MediaPipe's pose region from its two alignment points, pixels (`PoseDetectionToRoi` and
+    `PoseLandmarksToRoi`): the hip centre and the top of the body's circle. The square is centred
+    on the hips, `2 * scale` radii across, turned so that the top point is up."""
+    (x0, y0), (x1, y1) = np.asarray(centre, np.float64), np.asarray(top, np.float64)
+    rotation = math.pi / 2 - math.atan2(-(y1 - y0), x1 - x0)
+    rotation = (rotation + math.pi) % (2 * math.pi) - math.pi
+    return _Roi(float(x0), float(y0), float(2 * scale * math.hypot(x1 - x0, y1 - y0)), rotation)
+
+
+def search_windows(height: int, width: int) -> list[tuple[int, int, int, int]]:
+    """The image windows `(x0, y0, x1, y1)` the person search runs the detector on: the whole image,
+    then (images at least `2 * MIN_WINDOW` long) squares of side min(short side, long side / 2)
+    overlapping by half, so that people too small for the whole image's 224-pixel detector input
+    are seen twice as large."""
+    windows = [(0, 0, int(width), int(height))]
+    side = min(min(height, width), max(height, width) // 2)
+    if max(height, width) < 2 * MIN_WINDOW:
+        return windows
+
+    def starts(length: int) -> list[int]:
+        count = max(1, math.ceil((length - side) / (side / 2)) + 1)
+        return sorted({int(round(v)) for v in np.linspace(0, length - side, count)})
+
+    windows += [(x, y, x + side, y + side) for y in starts(height) for x in starts(width)]
+    return windows
+
+
+def pose_confidences(pose_px: np.ndarray, image_shape) -> np.ndarray:
+    """(33,) confidence of pose landmarks `(x, y, ..., visibility)` (N, >= 3, pixels, visibility
+    last): the visibility, or 0 below `MIN_VISIBILITY` or farther than `IMAGE_MARGIN` outside the
+    image."""
+    pose_px = np.asarray(pose_px, np.float64)
+    visibility = pose_px[:, -1]
+    return np.where((visibility >= MIN_VISIBILITY) & _inside(pose_px[:, :2], image_shape), visibility, 0.0)
+
+
+def _inside(points: np.ndarray, image_shape) -> np.ndarray:
+    height, width = float(image_shape[0]), float(image_shape[1])
+    mx, my = IMAGE_MARGIN * width, IMAGE_MARGIN * height
+    x, y = points[:, 0], points[:, 1]
+    return np.isfinite(points).all(axis=1) & (x >= -mx) & (x <= width + mx) & (y >= -my) & (y <= height + my)
+
+
+@dataclasses.dataclass
+class _Person:
+    """One pose landmark model result, full-image pixels."""
+
+    score: float  # the detection's score (tracked people keep theirs)
+    pose: np.ndarray  # (33, 4) x, y (pixels), z (MediaPipe's relative depth, pixels), visibility
+    world: np.ndarray  # (33, 4) metres + visibility
+    aux: np.ndarray  # (2, 2) the alignment points (hip centre, top of the body circle), pixels
+    velocity: np.ndarray | None = None  # video mode: (35, 2) pixels per frame of pose and aux points
+
+    @property
+    def radius(self) -> float:
+        return float(np.linalg.norm(self.aux[1] - self.aux[0]))
+
+    def roi(self) -> _Roi:
+        return roi_from_points(self.aux[0], self.aux[1])
+
+
+def _smoothed(new: _Person, previous: _Person) -> _Person:
+    """Video mode: the new landmarks of a followed person filtered with its previous ones. Pixel
+    positions (pose and alignment points): an alpha-beta filter (`SMOOTH_POSITION`,
+    `SMOOTH_VELOCITY`; no lag at constant speed); visibilities: an exponential average
+    (`SMOOTH_VISIBILITY`, so that landmarks near `MIN_VISIBILITY` do not flicker)."""
+    points = np.vstack([previous.pose[:, :2], previous.aux])
+    velocity = np.zeros_like(points) if previous.velocity is None else previous.velocity
+    predicted = points + velocity
+    residual = np.vstack([new.pose[:, :2], new.aux]) - predicted
+    points = predicted + SMOOTH_POSITION * residual
+    pose = new.pose.copy()
+    pose[:, :2] = points[:NUM_POSE_LANDMARKS]
+    pose[:, 3] = previous.pose[:, 3] + SMOOTH_VISIBILITY * (new.pose[:, 3] - previous.pose[:, 3])
+    return _Person(new.score, pose, new.world, points[NUM_POSE_LANDMARKS:],
+                   velocity + SMOOTH_VELOCITY * residual)
+
+
+def _same_person(a: _Person, b: _Person) -> bool:
+    gap = np.median(np.linalg.norm(a.pose[:, :2] - b.pose[:, :2], axis=1))
+    return bool(gap < SAME_PERSON * max(min(a.radius, b.radius), 1.0))
+
+
+def _explained(top: np.ndarray, found: Sequence[_Person]) -> bool:
+    """Whether a detection's alignment points (hip centre, top) are those of a person found already."""
+    return any(np.linalg.norm(top - p.aux, axis=1).max() < SAME_PERSON * max(p.radius, 1.0) for p in found)
+
+
+def _square_crop(rgb: np.ndarray, x0: int, y0: int, side: int) -> np.ndarray:
+    """The (side, side, 3) square of `rgb` at top-left (x0, y0), parts outside the image black."""
+    height, width = rgb.shape[:2]
+    canvas = np.full((side, side, 3), _FILL, np.uint8)
+    ix0, iy0, ix1, iy1 = max(x0, 0), max(y0, 0), min(x0 + side, width), min(y0 + side, height)
+    if ix1 > ix0 and iy1 > iy0:
+        canvas[iy0 - y0:iy1 - y0, ix0 - x0:ix1 - x0] = rgb[iy0:iy1, ix0:ix1]
+    return canvas
+
+
+_DETECTION_GRAPH = """
+input_stream: "IMAGE:image"
+output_stream: "DETECTIONS:detections"
+node {
+  calculator: "PoseDetectionCpu"
+  input_stream: "IMAGE:image"
+  output_stream: "DETECTIONS:detections"
+}
+"""
+_LANDMARK_GRAPH = """
+input_stream: "IMAGE:image"
+input_stream: "ROI:roi"
+input_side_packet: "MODEL_COMPLEXITY:model_complexity"
+output_stream: "LANDMARKS:landmarks"
+output_stream: "WORLD_LANDMARKS:world_landmarks"
+output_stream: "AUXILIARY_LANDMARKS:auxiliary_landmarks"
+node {
+  calculator: "PoseLandmarkByRoiCpu"
+  input_stream: "IMAGE:image"
+  input_stream: "ROI:roi"
+  input_side_packet: "MODEL_COMPLEXITY:model_complexity"
+  output_stream: "LANDMARKS:landmarks"
+  output_stream: "WORLD_LANDMARKS:world_landmarks"
+  output_stream: "AUXILIARY_LANDMARKS:auxiliary_landmarks"
+}
+"""
+
+
 class MediaPipeDetector:
-    """MediaPipe pose + hands on BGR images; construct once per run, then call per frame.
+    """Everyone's MediaPipe pose + hands in BGR images; construct once per run, then call per frame.
 
     Args:
-      static_image_mode: True treats every image on its own (unrelated images); False treats the
-        calls as one video stream, tracking the person and hands between frames.
-      min_detection_confidence: MediaPipe's threshold for finding the person and each hand, 0..1.
+      static_image_mode: True treats every image on its own (the full search each call); False
+        treats the calls as one video stream and follows the people found (module docstring).
+      min_detection_confidence: the score, 0..1, a BlazePose person detection needs
+        (`DEFAULT_DETECTION_CONFIDENCE`).
+      max_people: at most this many people per image (the most confident detections), or None.
+      redetect_every: in video mode, the full search reruns every this many frames (and whenever a
+        followed person is lost, or nobody is followed).
+      min_hand_confidence: MediaPipe Hands' palm detection threshold, 0..1.
+    Attributes:
+      hands_dropped: hands found in people's regions but given to nobody (`assign_hands`), so far.
+      people_rejected: people found with fewer than `MIN_CONFIDENT_LANDMARKS` confident pose
+        landmarks, not returned, so far.
     Raises:
       FmocapError: mediapipe (the `detect` extra) cannot be imported or lacks `mp.solutions`.
     """
 
-    def __init__(self, *, static_image_mode: bool = True, min_detection_confidence: float = 0.5):
+    def __init__(self, *, static_image_mode: bool = True,
+                 min_detection_confidence: float = DEFAULT_DETECTION_CONFIDENCE,
+                 max_people: int | None = None, redetect_every: int = 15, min_hand_confidence: float = 0.5):
+        if max_people is not None and max_people < 1:
+            raise ValueError(f"max_people must be at least 1 or None, got {max_people}")
+        if redetect_every < 1:
+            raise ValueError(f"redetect_every must be at least 1, got {redetect_every}")
         try:
             import mediapipe as mp
         except ImportError as exc:
@@ -204,38 +482,180 @@ class MediaPipeDetector:
         if solutions is None:
             raise FmocapError(f"mediapipe {getattr(mp, '__version__', '?')} lacks the legacy "
                               "mp.solutions API: install the `detect` extra (mediapipe==0.10.14)")
+        from mediapipe.framework.formats import rect_pb2
+        from mediapipe.python import solution_base
+
         warnings.filterwarnings("ignore", message=_PROTOBUF_DEPRECATION, category=UserWarning)
+        self._rect = rect_pb2.NormalizedRect
         with _quiet_native_stderr():
-            pose = solutions.pose.Pose(static_image_mode=static_image_mode, model_complexity=1,
-                                       min_detection_confidence=min_detection_confidence)
-            hands = solutions.hands.Hands(static_image_mode=static_image_mode, max_num_hands=2,
-                                          model_complexity=1, min_detection_confidence=min_detection_confidence)
-            blank = np.zeros((64, 64, 3), np.uint8)  # nobody: opens the graphs' models now, tracks nothing
-            pose.process(blank)
+            detect = solution_base.SolutionBase(
+                graph_config=_DETECTION_GRAPH,
+                calculator_params={"posedetectioncpu__TensorsToDetectionsCalculator.min_score_thresh":
+                                   float(min_detection_confidence)})
+            landmark = solution_base.SolutionBase(
+                graph_config=_LANDMARK_GRAPH, side_inputs={"model_complexity": 1},
+                calculator_params={"poselandmarkbyroicpu__tensorstoposelandmarksandsegmentation__"
+                                   "ThresholdingCalculator.threshold": MIN_PRESENCE})
+            hands = solutions.hands.Hands(static_image_mode=True, max_num_hands=2, model_complexity=1,
+                                          min_detection_confidence=min_hand_confidence)
+            blank = np.zeros((64, 64, 3), np.uint8)  # nobody: opens the graphs' models now
+            detect.process(blank)
+            landmark.process({"image": blank, "roi": self._normalized(_Roi(32, 32, 64, 0), blank.shape)})
             hands.process(blank)
-        self._models = (pose, hands)
+        self._models = (detect, landmark, hands)
+        self.static_image_mode = bool(static_image_mode)
+        self.max_people = max_people
+        self.redetect_every = int(redetect_every)
+        self.hands_dropped = 0
+        self.people_rejected = 0
+        self._tracks: list[_Person] = []
+        self._track_shape: tuple[int, ...] | None = None
+        self._since_search = 0
+
+    # --- the stages -----------------------------------------------------------------------------
+
+    def _normalized(self, roi: _Roi, shape):
+        height, width = shape[:2]
+        return self._rect(x_center=roi.cx / width, y_center=roi.cy / height, width=roi.size / width,
+                          height=roi.size / height, rotation=roi.rotation)
+
+    def _detections(self, rgb: np.ndarray, window) -> list[tuple[float, np.ndarray]]:
+        """BlazePose detections in one window: (score, (2, 2) hip centre and body-circle top, pixels)."""
+        x0, y0, x1, y1 = window
+        crop = rgb if (x0, y0, x1, y1) == (0, 0, rgb.shape[1], rgb.shape[0]) else \
+            np.ascontiguousarray(rgb[y0:y1, x0:x1])
+        found = []
+        for detection in self._models[0].process(crop).detections or ():
+            points = detection.location_data.relative_keypoints
+            top = np.array([(x0 + points[i].x * (x1 - x0), y0 + points[i].y * (y1 - y0)) for i in (0, 1)])
+            found.append((float(detection.score[0]), top))
+        return found
+
+    def _landmarks(self, rgb: np.ndarray, roi: _Roi, score: float) -> _Person | None:
+        """The pose landmark model on one region of the full image (MediaPipe crops and rotates it to
+        256 x 256 and projects the landmarks back to the image), or None (nobody there)."""
+        if not roi.size > 1.0:
+            return None
+        result = self._models[1].process({"image": rgb, "roi": self._normalized(roi, rgb.shape)})
+        if result.landmarks is None or result.world_landmarks is None or result.auxiliary_landmarks is None:
+            return None
+        height, width = rgb.shape[:2]
+        pose = np.array([(p.x * width, p.y * height, p.z * width, p.visibility) for p in result.landmarks.landmark])
+        world = np.array([(p.x, p.y, p.z, p.visibility) for p in result.world_landmarks.landmark])
+        aux = np.array([(p.x * width, p.y * height) for p in result.auxiliary_landmarks.landmark][:2])
+        if pose.shape != (NUM_POSE_LANDMARKS, 4) or not np.isfinite(pose[:, :2]).all():
+            return None
+        return _Person(score, pose, world, aux)
+
+    def _search(self, rgb: np.ndarray, found: Sequence[_Person] = ()) -> list[_Person]:
+        """Everyone in the image besides `found`: the detector on every `search_windows` window, the
+        detections tried most confident first, each not explained by a person found already run
+        through the landmark model twice (from the detection's region, then from its landmarks')."""
+        found = list(found)
+        known = len(found)
+        candidates = [d for window in search_windows(*rgb.shape[:2]) for d in self._detections(rgb, window)]
+        for score, top in sorted(candidates, key=lambda d: -d[0]):
+            if _explained(top, found):
+                continue
+            person = self._landmarks(rgb, roi_from_points(top[0], top[1]), score)
+            if person is None or any(_same_person(person, p) for p in found):
+                continue
+            person = self._landmarks(rgb, person.roi(), score) or person
+            if not any(_same_person(person, p) for p in found):
+                found.append(person)
+        return found[known:]
+
+    def _follow(self, rgb: np.ndarray) -> list[_Person]:
+        """Video mode: each followed person's landmarks from the region of its previous ones; the
+        search for the others every `redetect_every` frames, when someone is lost, or nobody followed."""
+        if self._track_shape != rgb.shape:
+            self._tracks = []
+        people, lost = [], False
+        for previous in self._tracks:
+            person = self._landmarks(rgb, previous.roi(), previous.score)
+            if person is None or any(_same_person(person, p) for p in people):
+                lost = lost or person is None
+                continue
+            person = _smoothed(person, previous)
+            people.append(person)
+        self._since_search += 1
+        if lost or not people or self._since_search >= self.redetect_every:
+            people += self._search(rgb, people)
+            self._since_search = 0
+        return people
+
+    def _hands(self, rgb: np.ndarray, person: _Person, confidence: np.ndarray):
+        """MediaPipe Hands on the person's region: (21, 2) pixel landmarks, (21, 3) world landmarks
+        and the handedness label per hand found, [] where neither pose wrist is confident."""
+        if not confidence[list(POSE_WRISTS)].any():
+            return []
+        xy = person.pose[:, :2]
+        (x0, y0), (x1, y1) = xy.min(axis=0), xy.max(axis=0)
+        side = int(math.ceil(HAND_REGION_SCALE * max(x1 - x0, y1 - y0, 1.0)))
+        left, top = int(round((x0 + x1 - side) / 2)), int(round((y0 + y1 - side) / 2))
+        result = self._models[2].process(_square_crop(rgb, left, top, side))
+        hands = []
+        for points, world, handedness in zip(result.multi_hand_landmarks or (),
+                                             result.multi_hand_world_landmarks or (),
+                                             result.multi_handedness or ()):
+            pixels = np.array([(left + p.x * side, top + p.y * side) for p in points.landmark])
+            metres = np.array([(p.x, p.y, p.z) for p in world.landmark])
+            hands.append((pixels, metres, handedness.classification[0].label))
+        return hands
+
+    def _detection(self, rgb: np.ndarray, person: _Person) -> Detection | None:
+        """The person as a `Detection`, or None (too few confident landmarks: counted as rejected)."""
+        shape = rgb.shape
+        confidence = pose_confidences(person.pose, shape)
+        if np.count_nonzero(confidence) < MIN_CONFIDENT_LANDMARKS:
+            self.people_rejected += 1
+            return None
+        hands = self._hands(rgb, person, confidence)
+        sides = assign_hands([h[0] for h in hands], [h[2] for h in hands], person.pose[list(POSE_WRISTS), :2])
+        self.hands_dropped += len(hands) - sum(s is not None for s in sides)
+        scale = np.array([shape[1], shape[0]], np.float64)
+        kept = [hands[s] for s in sides if s is not None]
+        keypoints = holistic_keypoints(np.column_stack([person.pose[:, :2] / scale, confidence]),
+                                       [h[0] / scale for h in kept], [h[2] for h in kept], shape)
+        for side in range(2):  # hand landmarks outside the image: missing
+            rows = slice(NUM_POSE_LANDMARKS + side * NUM_HAND_LANDMARKS,
+                         NUM_POSE_LANDMARKS + (side + 1) * NUM_HAND_LANDMARKS)
+            keypoints[rows, 2] *= _inside(keypoints[rows, :2], shape)
+        detection = detection_from_keypoints(keypoints, MEDIAPIPE_HOLISTIC, shape)
+        if detection is None:
+            self.people_rejected += 1
+            return None
+        world_hands = [None if s is None else np.asarray(hands[s][1], np.float64) for s in sides]
+        return dataclasses.replace(detection, world_landmarks=WorldLandmarks(
+            pose=np.asarray(person.world, np.float64), left_hand=world_hands[0], right_hand=world_hands[1]))
+
+    # --- the interface --------------------------------------------------------------------------
 
     def __call__(self, image_bgr: np.ndarray) -> list[Detection]:
-        """The person in one (H, W, 3) uint8 BGR image: a list of 0 or 1 `Detection`s with
-        `MEDIAPIPE_HOLISTIC` keypoints in pixels."""
-        image = np.asarray(image_bgr)
-        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-            raise ValueError(f"expected an (H, W, 3) uint8 BGR image, got {image.shape} {image.dtype}")
+        """Everyone in one image ((H, W, 3) BGR, (H, W, 4) BGRA or (H, W) grayscale; uint8 or uint16):
+        a `Detection` per person, most confident first, with `MEDIAPIPE_HOLISTIC` keypoints in
+        pixels and `world_landmarks`."""
+        image = as_bgr_uint8(image_bgr)
         if self._models is None:
             raise ValueError("the MediaPipe detector is closed")
-        pose_model, hands_model = self._models
         rgb = np.ascontiguousarray(image[:, :, ::-1])
         with _quiet_native_stderr():
-            found = pose_model.process(rgb).pose_landmarks
-            result = None if found is None else hands_model.process(rgb)
-        if found is None:
-            return []
-        pose = np.array([(p.x, p.y, p.visibility) for p in found.landmark])
-        hands = [np.array([(p.x, p.y) for p in h.landmark]) for h in result.multi_hand_landmarks or ()]
-        labels = [c.classification[0].label for c in result.multi_handedness or ()]
-        detection = detection_from_keypoints(holistic_keypoints(pose, hands, labels, image.shape),
-                                             MEDIAPIPE_HOLISTIC, image.shape)
-        return [] if detection is None else [detection]
+            if self.static_image_mode:
+                people = self._search(rgb)
+            else:
+                people = self._follow(rgb)
+            people.sort(key=lambda p: -p.score)
+            detections, kept = [], []
+            for person in people:
+                if self.max_people is not None and len(detections) >= self.max_people:
+                    break
+                detection = self._detection(rgb, person)
+                if detection is not None:
+                    detections.append(detection)
+                    kept.append(person)
+        if not self.static_image_mode:
+            self._tracks, self._track_shape = kept, rgb.shape
+        return detections
 
     def close(self) -> None:
         """Frees MediaPipe's graphs (again: nothing); the detector cannot be called afterwards."""
@@ -244,6 +664,7 @@ class MediaPipeDetector:
                 for model in self._models:
                     model.close()
             self._models = None
+            self._tracks = []
 
     def __enter__(self) -> MediaPipeDetector:
         return self

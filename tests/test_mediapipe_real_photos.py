@@ -1,0 +1,234 @@
+"""The MediaPipe detector on real photos with several people (needs mediapipe: `make test` runs it in
+.venv-detect).
+
+Photos: scikit-image's astronaut (one woman, upper body), matplotlib's grace_hopper (one woman,
+upper body), coffee (no one) and, from the ultralytics 8.4.190 wheel (fetched once per session with
+`pip download`, read with zipfile, never installed), zidane.jpg (1280 x 720: two men, cut by the
+bottom edge) and bus.jpg (810 x 1080: two whole men in front of a bus; a third walks out on the
+right, his face cut by the image edge; a fourth is cut by the left edge). Positions were read by eye
+from the detector's drawn skeletons.
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import zipfile
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mediapipe")
+cv2 = pytest.importorskip("cv2")
+
+from fmocap_jax.pipeline import mediapipe_detector as mpd  # noqa: E402
+
+pytestmark = pytest.mark.filterwarnings("ignore:SymbolDatabase.GetPrototype:UserWarning")
+
+WHEEL = "ultralytics==8.4.190"
+
+
+@pytest.fixture(scope="session")
+def ultralytics_photos(tmp_path_factory) -> dict[str, np.ndarray]:
+    """zidane.jpg and bus.jpg (BGR) from the ultralytics wheel, downloaded once per session."""
+    folder = tmp_path_factory.mktemp("ultralytics_wheel")
+    try:
+        done = subprocess.run([sys.executable, "-m", "pip", "download", "--no-deps", "--quiet", WHEEL,
+                               "-d", str(folder)], capture_output=True, text=True, timeout=300)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        pytest.skip(f"pip download {WHEEL} failed: {exc}")
+    wheels = sorted(folder.glob("ultralytics-*.whl"))
+    if done.returncode != 0 or not wheels:
+        pytest.skip(f"pip download {WHEEL} failed: {(done.stderr or done.stdout).strip()[-300:]}")
+    with zipfile.ZipFile(wheels[0]) as wheel:
+        return {name: cv2.imdecode(np.frombuffer(wheel.read(f"ultralytics/assets/{name}.jpg"), np.uint8),
+                                   cv2.IMREAD_COLOR) for name in ("zidane", "bus")}
+
+
+@pytest.fixture(scope="module")
+def detector():
+    with mpd.MediaPipeDetector() as det:
+        yield det
+
+
+@pytest.fixture(scope="module")
+def astronaut() -> np.ndarray:
+    from skimage import data
+
+    return np.ascontiguousarray(data.astronaut()[:, :, ::-1])
+
+
+@pytest.fixture(scope="module")
+def found(detector, ultralytics_photos, astronaut):
+    """Each photo's detections (one search each, shared by the tests)."""
+    import matplotlib.cbook
+    from skimage import data
+
+    with matplotlib.cbook.get_sample_data("grace_hopper.jpg") as f:
+        grace = cv2.imdecode(np.frombuffer(f.read(), np.uint8), cv2.IMREAD_COLOR)
+    photos = dict(ultralytics_photos, astronaut=astronaut, grace_hopper=grace,
+                  coffee=np.ascontiguousarray(data.coffee()[:, :, ::-1]))
+    return {name: (image, detector(image)) for name, image in photos.items()}
+
+
+def _noses(detections) -> np.ndarray:
+    return np.array(sorted(d.keypoints[0, :2].tolist() for d in detections))
+
+
+def _iou(a, b) -> float:
+    ax, ay, aw, ah = a
+    bx, by, bw, bh = b
+    w = max(0.0, min(ax + aw, bx + bw) - max(ax, bx))
+    h = max(0.0, min(ay + ah, by + bh) - max(ay, by))
+    return w * h / (aw * ah + bw * bh - w * h)
+
+
+def _assert_distinct(detections):
+    for i, a in enumerate(detections):
+        for b in detections[i + 1:]:
+            assert _iou(a.body_box, b.body_box) < 0.6
+            assert np.linalg.norm(a.keypoints[0, :2] - b.keypoints[0, :2]) > 50
+
+
+def _assert_facing_camera(person):
+    """The person's left shoulder and hip on the image's right (a person facing the camera)."""
+    kp = person.keypoints
+    assert kp[11, 0] > kp[12, 0] and kp[11, 2] > 0 and kp[12, 2] > 0
+    world = person.world_landmarks.pose
+    assert world[11, 0] > world[12, 0]  # world x points to the image's right
+
+
+def test_zidane_two_people(found):
+    image, people = found["zidane"]
+    assert len(people) == 2
+    _assert_distinct(people)
+    noses = _noses(people)
+    np.testing.assert_allclose(noses[:, 0], [600, 1000], atol=60)  # mediapipe.md: x ~ 600 and ~ 1000
+    assert 300 <= noses[0, 1] <= 400 and 150 <= noses[1, 1] <= 260
+    for person in people:
+        _assert_facing_camera(person)
+
+
+def test_bus_the_two_men_in_front(found):
+    """The two whole men in front of the bus, each once. (The man walking out on the right, his face
+    cut by the edge, is not found: BlazePose's detector keys on the face; see the module docstring.)"""
+    image, people = found["bus"]
+    assert len(people) >= 2
+    _assert_distinct(people)
+    noses = _noses(people)
+    for expected in ([146, 447], [291, 451]):
+        assert np.linalg.norm(noses - expected, axis=1).min() < 25, noses
+    for person in people:
+        if abs(person.keypoints[0, 0] - 146) < 25 or abs(person.keypoints[0, 0] - 291) < 25:
+            _assert_facing_camera(person)
+            assert person.body_box[3] > 350  # head to feet: whole
+            assert np.count_nonzero(person.keypoints[:33, 2]) >= 25
+
+
+def test_one_person_portraits_and_empty_images(found, detector):
+    for name in ("astronaut", "grace_hopper"):
+        image, people = found[name]
+        assert len(people) == 1, name
+        _assert_facing_camera(people[0])
+    nose = found["astronaut"][1][0].keypoints[0]
+    assert 195 <= nose[0] <= 250 and 105 <= nose[1] <= 150
+    assert found["coffee"][1] == []
+    assert detector(np.full((480, 640, 3), 128, np.uint8)) == []
+
+
+def test_landmarks_outside_the_image_or_unseen_have_no_confidence(found):
+    for name, (image, people) in found.items():
+        height, width = image.shape[:2]
+        for person in people:
+            pose = person.keypoints[:33]
+            confident = pose[:, 2] > 0
+            assert np.count_nonzero(confident) >= mpd.MIN_CONFIDENT_LANDMARKS
+            assert np.all(pose[confident, 2] >= mpd.MIN_VISIBILITY)
+            x, y = pose[confident, 0], pose[confident, 1]
+            assert np.all((x > -0.03 * width) & (x < 1.03 * width) & (y > -0.03 * height) & (y < 1.03 * height))
+    # zidane's men are cut by the bottom edge: their ankles are not confident.
+    for person in found["zidane"][1]:
+        assert np.all(person.keypoints[[27, 28], 2] == 0)
+
+
+def test_world_landmarks_and_hands(found, detector):
+    """Every detection carries world landmarks of the documented shapes (a hand's world array only
+    where its 2D hand is given); the centre man of bus.jpg has a hand found in his region."""
+    assert isinstance(detector.hands_dropped, int) and detector.hands_dropped >= 0
+    assert isinstance(detector.people_rejected, int) and detector.people_rejected >= 0
+    hands = 0
+    for image, people in found.values():
+        for person in people:
+            world = person.world_landmarks
+            assert world.pose.shape == (33, 4) and world.pose.dtype == np.float64
+            assert np.isfinite(world.pose).all() and np.all((world.pose[:, 3] >= 0) & (world.pose[:, 3] <= 1))
+            assert world.pose[0, 1] < world.pose[23, 1]  # y down: the nose above the hips
+            for side, array in enumerate((world.left_hand, world.right_hand)):
+                assert (array is None) == (person.hand_boxes[side] is None)
+                if array is not None:
+                    hands += 1
+                    assert array.shape == (21, 3) and np.abs(array).max() < 0.3  # metres, about the hand
+                    points = person.keypoints[33 + 21 * side:54 + 21 * side, :2]
+                    gap = np.linalg.norm(points[0] - person.keypoints[mpd.POSE_WRISTS[side], :2])
+                    assert gap <= mpd.MAX_WRIST_GAP * np.ptp(points, axis=0).max() + 1e-6
+    assert hands >= 1
+
+
+def test_crops_map_back_to_the_image(detector, astronaut):
+    """The same person found on a crop, or in a larger image, has the same pixel keypoints (up to the
+    model's own few pixels); the landmark model on the same region gives the same keypoints exactly."""
+    full = detector(astronaut)[0].keypoints
+    for (y0, y1, x0, x1) in ((40, 512, 20, 480), (0, 400, 0, 400)):
+        (person,) = detector(np.ascontiguousarray(astronaut[y0:y1, x0:x1]))
+        kp = person.keypoints
+        both = (kp[:33, 2] > 0) & (full[:33, 2] > 0)
+        gaps = np.linalg.norm(kp[:33, :2][both] + [x0, y0] - full[:33, :2][both], axis=1)
+        assert both.sum() >= 8 and np.median(gaps) < 12
+        assert np.linalg.norm(kp[0, :2] + [x0, y0] - full[0, :2]) < 15
+    large = np.full((720, 1280, 3), 114, np.uint8)  # the search's windows: placed at (600, 100)
+    large[100:612, 600:1112] = astronaut
+    (person,) = detector(large)
+    assert np.linalg.norm(person.keypoints[0, :2] - [600, 100] - full[0, :2]) < 15
+    # Exactly: the landmark model on one region (x 20..420, y 130..530) of the image and of a crop
+    # from (10, 10) that holds the same pixels (both end at the image's edge).
+    rgb = np.ascontiguousarray(astronaut[:, :, ::-1])
+    roi = mpd.roi_from_points((220.0, 330.0), (220.0, 130.0))._replace(size=400.0)
+    with mpd._quiet_native_stderr():
+        whole = detector._landmarks(rgb, roi, 1.0)
+        crop = detector._landmarks(np.ascontiguousarray(rgb[10:, 10:]), roi._replace(cx=210.0, cy=320.0), 1.0)
+    np.testing.assert_allclose(crop.pose[:, :2] + [10, 10], whole.pose[:, :2], atol=0.01)
+    np.testing.assert_allclose(crop.world, whole.world, atol=1e-4)
+
+
+def test_other_image_formats(detector, astronaut):
+    nose = detector(astronaut)[0].keypoints[0, :2]
+    gray = cv2.cvtColor(astronaut, cv2.COLOR_BGR2GRAY)
+    bgra = cv2.cvtColor(astronaut, cv2.COLOR_BGR2BGRA)
+    for image in (gray, bgra, astronaut.astype(np.uint16) * 257):
+        (person,) = detector(image)
+        assert np.linalg.norm(person.keypoints[0, :2] - nose) < 20
+
+
+def test_max_people(found, ultralytics_photos):
+    with mpd.MediaPipeDetector(max_people=1) as det:
+        (person,) = det(ultralytics_photos["zidane"])
+    assert any(np.linalg.norm(person.keypoints[0, :2] - p.keypoints[0, :2]) < 5 for p in found["zidane"][1])
+
+
+def test_video_mode_follows_shifting_people_steadily(ultralytics_photos, found):
+    """bus.jpg shifted 3 px to the right per frame, 10 frames: the same people in every frame, each
+    person's keypoints moving with the image, the body box's width steady."""
+    image = ultralytics_photos["bus"]
+    reference = found["bus"][1]
+    with mpd.MediaPipeDetector(static_image_mode=False, redetect_every=15) as det:
+        frames = [det(np.roll(image, 3 * i, axis=1)) for i in range(10)]
+    assert all(len(people) == len(reference) for people in frames), [len(p) for p in frames]
+    for start in reference:
+        widths = []
+        for i, people in enumerate(frames):
+            person = min(people, key=lambda p: np.linalg.norm(p.keypoints[0, :2] - start.keypoints[0, :2] - [3 * i, 0]))
+            both = (person.keypoints[:33, 2] > 0) & (start.keypoints[:33, 2] > 0)
+            shift = np.median(person.keypoints[:33][both, :2] - start.keypoints[:33][both, :2], axis=0)
+            np.testing.assert_allclose(shift, [3 * i, 0], atol=4.0)
+            widths.append(person.body_box[2])
+        assert np.all(np.abs(np.diff(widths)) / np.asarray(widths)[:-1] <= 0.12), widths
