@@ -261,6 +261,17 @@ def test_video_mode_tracks_a_still_person(astronaut_bgr):
     np.testing.assert_allclose(noses, noses[[0, 0, 0]], atol=8.0)  # tracking re-crops: a few px
 
 
+def test_video_mode_finds_people_who_enter_and_lets_go_of_those_who_leave(astronaut_bgr):
+    """Nobody followed: the search runs on every frame, so a person entering is found at once; a
+    person leaving is lost (the search runs again and finds nobody)."""
+    pytest.importorskip("mediapipe")
+    blank = np.full_like(astronaut_bgr, 90)
+    with mpd.MediaPipeDetector(static_image_mode=False, redetect_every=50) as det:
+        counts = [len(det(frame)) for frame in (blank, blank, astronaut_bgr, astronaut_bgr, blank, astronaut_bgr)]
+        assert counts == [0, 0, 1, 1, 0, 1]
+        assert len(det(astronaut_bgr[:400])) == 1  # another frame size: the search again
+
+
 def test_detector_rejects_other_images_and_refuses_after_close(astronaut_bgr):
     pytest.importorskip("mediapipe")
     det = mpd.MediaPipeDetector()

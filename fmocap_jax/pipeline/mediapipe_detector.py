@@ -77,7 +77,7 @@ region of its previous frame's alignment points (MediaPipe's own tracking rule, 
 no `Pose(static_image_mode=False)` instance, which tracks one stream, is needed), and its
 landmarks are filtered (`_smoothed`: an alpha-beta filter of the pixel positions, no lag at
 constant speed, and an exponential average of the visibilities, so landmarks near
-`MIN_VISIBILITY` do not flicker). The search reruns every `redetect_every` frames, when a
+`MIN_VISIBILITY` do not flicker; world landmarks are not filtered). The search reruns every `redetect_every` frames, when a
 followed person is lost (presence below `MIN_PRESENCE`) and while nobody is followed; it skips
 the people followed. Measured on bus.jpg shifted 3 px per frame (10 frames): 2 people in every
 frame, each person's median keypoint shift within 2 px of 3 px per frame, frame-to-frame body box
