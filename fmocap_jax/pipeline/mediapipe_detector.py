@@ -29,13 +29,13 @@ the more confident detection, tried first, is kept).
 
 Figures (measured here; the old route is legacy `Pose` + `Hands` on the whole image):
 
-| photo | old route | this route | seconds (wall on the loaded 2-core machine, load ~6.7; CPU) |
+| photo | old route | this route | seconds per photo, 2 cores: wall at load ~2.3 (wall at load ~6.7); CPU |
 |---|---|---|---|
-| zidane.jpg 1280 x 720, two men | none at 0.5 | 2 (noses x 612, 991) | 1.9; 1.1 |
-| bus.jpg 810 x 1080 | 1 | 2 (the two whole men in front) | 1.9; 1.2 |
-| astronaut 512 x 512 | 1 | 1 | 0.24; 0.24 |
-| grace_hopper 512 x 600 | 1 | 1 | 0.3; 0.2 |
-| coffee, uniform grey | 0 | 0 | 0.1; 0.06 |
+| zidane.jpg 1280 x 720, two men | none at 0.5 | 2 (noses x 612, 991) | 1.1 (1.9); 1.1 |
+| bus.jpg 810 x 1080 | 1 | 2 (the two whole men in front) | 1.3 (1.9); 1.2 |
+| astronaut 512 x 512 | 1 | 1 | 0.15 (0.24); 0.15 |
+| grace_hopper 512 x 600 | 1 | 1 | 0.14 (0.3); 0.14 |
+| coffee, uniform grey | 0 | 0 | 0.06 (0.1); 0.06 |
 
 Per call (CPU): detector ~0.05 s, landmark model ~0.07 s, Hands ~0.17 s (per person region).
 Not found: bus.jpg's third man (walking out on the right, his face cut by the image edge): the
