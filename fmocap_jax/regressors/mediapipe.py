@@ -52,8 +52,11 @@ bone directions < 0.001 deg (exact by construction); the feet (heel and toe are 
 keypoints, not rigid with the ankle) 1.2 deg mean, 7.8 max; torso and head (hip line, shoulder
 line, pelvis -> neck, ear line, neck -> nose) 1.2 deg mean, 5.5 max (the spine's bend is split
 evenly, whatever the true split); the hands' global orientation 0.015 deg, finger bones < 0.01 deg
-mean, 0.5 max, also after copy-and-paste. Real MediaPipe landmarks are far noisier than these
-(their own error, not this conversion's, dominates); the optimisation stage refines the result.
+mean, 0.5 max, also after copy-and-paste. Noise passes through, not amplified (a direction's error
+is about the noise over the bone's length): with Gaussian noise of 1 cm per coordinate on the pose
+landmarks, limb bones are off 5 deg mean (18 max), torso and head 5 (11); with 2.5 mm on the hand
+landmarks, the pasted finger bones 9 deg mean (33 max). Real MediaPipe landmarks carry their own,
+larger errors; the optimisation stage refines the result.
 **Speed** (2-core CPU, shared, after compilation): body 0.85 ms for one person, 0.14 ms per person
 batched (8); a hand 0.70 ms alone, 0.11 ms batched. Compilation takes ~5-10 s per shape.
 
@@ -127,7 +130,7 @@ _HINGE_BLEND = 0.25
 limb bent less than ~15 deg keeps mostly the default twist."""
 FINGER_FLEXION_LIMITS = ((-0.5, 1.9, 0.6), (-0.15, 2.0, 0.35), (-0.15, 1.7, 0.35))
 """(min flexion, max flexion, max |spread|) radians for the knuckle (MCP), middle (PIP) and end
-(DIP) joints of the four fingers; flexion is toward the palm."""
+(DIP) joints of the four fingers; flexion is toward the palm. The thumb's joints are not clamped."""
 BODY_CAMERA_PLACEHOLDER = (0.9, 0.0, 0.0)
 """The body camera `[s, tx, ty]` the body prediction carries (the pipeline fits the camera)."""
 HAND_CAMERA_PLACEHOLDER = (5.0, 0.0, 0.0)
