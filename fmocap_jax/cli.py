@@ -108,8 +108,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--detector", choices=("auto", "openpose", "mediapipe", "none"), default="auto",
                      help="where keypoints and boxes come from (default auto: openpose with --keypoints DIR, "
                           "else MediaPipe, which also gives 3D landmarks standing in for missing weights)")
-    run.add_argument("--detection-confidence", type=float, default=0.5, metavar="P",
-                     help="MediaPipe's person and hand detection threshold, 0..1 (default 0.5; 0.3 finds more)")
+    run.add_argument("--detection-confidence", type=float, default=0.3, metavar="P",
+                     help="MediaPipe's person-detection threshold, 0..1 (default 0.3; higher finds fewer people)")
     run.add_argument("--keypoints", type=Path, default=None,
                      help="OpenPose JSON folder (BODY_25 + hands, one *_keypoints.json per frame)")
     run.add_argument("--smplx-model", type=Path, default=None,

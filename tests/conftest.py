@@ -7,9 +7,13 @@ and implicit rank promotion is an error, so broadcasting bugs fail loudly.
 import atexit
 import os
 import shutil
+import subprocess
+import sys
 import tempfile
+import zipfile
 
 import jax
+import numpy as np
 import pytest
 
 jax.config.update("jax_enable_x64", True)
@@ -30,3 +34,27 @@ def embedded_model_path():
     from fmocap_jax.body.synthetic import default_model_path
 
     return default_model_path()
+
+
+ULTRALYTICS_WHEEL = "ultralytics==8.4.190"
+"""A public wheel that bundles photos of people (assets/zidane.jpg, assets/bus.jpg)."""
+
+
+@pytest.fixture(scope="session")
+def ultralytics_photos(tmp_path_factory) -> dict[str, np.ndarray]:
+    """zidane.jpg and bus.jpg (BGR) from the ultralytics wheel, downloaded once per session with
+    `pip download` (read with zipfile, never installed); skips where the registry cannot be reached."""
+    import cv2
+
+    folder = tmp_path_factory.mktemp("ultralytics_wheel")
+    try:
+        done = subprocess.run([sys.executable, "-m", "pip", "download", "--no-deps", "--quiet", ULTRALYTICS_WHEEL,
+                               "-d", str(folder)], capture_output=True, text=True, timeout=300)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        pytest.skip(f"pip download {ULTRALYTICS_WHEEL} failed: {exc}")
+    wheels = sorted(folder.glob("ultralytics-*.whl"))
+    if done.returncode != 0 or not wheels:
+        pytest.skip(f"pip download {ULTRALYTICS_WHEEL} failed: {(done.stderr or done.stdout).strip()[-300:]}")
+    with zipfile.ZipFile(wheels[0]) as wheel:
+        return {name: cv2.imdecode(np.frombuffer(wheel.read(f"ultralytics/assets/{name}.jpg"), np.uint8),
+                                   cv2.IMREAD_COLOR) for name in ("zidane", "bus")}

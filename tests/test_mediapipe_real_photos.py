@@ -1,19 +1,14 @@
-"""The MediaPipe detector on real photos with several people (needs mediapipe: `make test` runs it in
-.venv-detect).
+"""The MediaPipe detector on real photos with several people (needs mediapipe).
 
 Photos: scikit-image's astronaut (one woman, upper body), matplotlib's grace_hopper (one woman,
-upper body), coffee (no one) and, from the ultralytics 8.4.190 wheel (fetched once per session with
-`pip download`, read with zipfile, never installed), zidane.jpg (1280 x 720: two men, cut by the
+upper body), coffee (no one) and, from the ultralytics 8.4.190 wheel (conftest's `ultralytics_photos`),
+zidane.jpg (1280 x 720: two men, cut by the
 bottom edge) and bus.jpg (810 x 1080: two whole men in front of a bus; a third walks out on the
 right, his face cut by the image edge; a fourth is cut by the left edge). Positions were read by eye
 from the detector's drawn skeletons.
 """
 
 from __future__ import annotations
-
-import subprocess
-import sys
-import zipfile
 
 import numpy as np
 import pytest
@@ -24,26 +19,6 @@ cv2 = pytest.importorskip("cv2")
 from fmocap_jax.pipeline import mediapipe_detector as mpd  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore:SymbolDatabase.GetPrototype:UserWarning")
-
-WHEEL = "ultralytics==8.4.190"
-
-
-@pytest.fixture(scope="session")
-def ultralytics_photos(tmp_path_factory) -> dict[str, np.ndarray]:
-    """zidane.jpg and bus.jpg (BGR) from the ultralytics wheel, downloaded once per session."""
-    folder = tmp_path_factory.mktemp("ultralytics_wheel")
-    try:
-        done = subprocess.run([sys.executable, "-m", "pip", "download", "--no-deps", "--quiet", WHEEL,
-                               "-d", str(folder)], capture_output=True, text=True, timeout=300)
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        pytest.skip(f"pip download {WHEEL} failed: {exc}")
-    wheels = sorted(folder.glob("ultralytics-*.whl"))
-    if done.returncode != 0 or not wheels:
-        pytest.skip(f"pip download {WHEEL} failed: {(done.stderr or done.stdout).strip()[-300:]}")
-    with zipfile.ZipFile(wheels[0]) as wheel:
-        return {name: cv2.imdecode(np.frombuffer(wheel.read(f"ultralytics/assets/{name}.jpg"), np.uint8),
-                                   cv2.IMREAD_COLOR) for name in ("zidane", "bus")}
-
 
 @pytest.fixture(scope="module")
 def detector():

@@ -323,28 +323,40 @@ def _check_frame(init: WholeBody, observation: KeypointObservation, config: FitC
 
 
 def _solve(fn, z0: Array, problem: _Problem, config: FitConfig) -> tuple[Array, Array]:
-    """Levenberg-Marquardt for `config.num_steps` steps in `len(config.robust_schedule)` stages
-    (one `optx.least_squares` call per stage, the stages a `lax.scan` so one is compiled); returns
-    the solution and the steps taken."""
+    """Levenberg-Marquardt for `config.num_steps` steps; returns the solution and the steps taken.
+
+    One stage: `optx.least_squares`. A `robust_schedule` of several stages: the solver's own steps
+    (`LevenbergMarquardt.init` / `.step`) in a `fori_loop`, the Geman-McClure scale of step i its
+    stage's, so the trust region and the last accepted point carry over from stage to stage (a
+    fresh `least_squares` per stage would restart its trust region and spend a step evaluating its
+    start: measured much worse). Gradients then go through the steps (as `adjoint="unrolled"`)."""
     solver = optx.LevenbergMarquardt(rtol=0.0, atol=0.0, linear_solver=lx.Normal(lx.Cholesky()))
-    adjoint = optx.ImplicitAdjoint() if config.adjoint == "implicit" else optx.RecursiveCheckpointAdjoint()
     stages = len(config.robust_schedule)
-
-    def stage(z, problem):
-        solution = optx.least_squares(fn, solver, z, args=problem, max_steps=config.num_steps // stages,
-                                      throw=False, adjoint=adjoint)
-        return solution.value, solution.stats["num_steps"]
-
     if stages == 1:
-        return stage(z0, problem)
-    scales = jnp.asarray(config.robust_schedule, z0.dtype) * problem.weights.robust_scale
+        adjoint = optx.ImplicitAdjoint() if config.adjoint == "implicit" else optx.RecursiveCheckpointAdjoint()
+        solution = optx.least_squares(fn, solver, z0, args=problem, max_steps=config.num_steps, throw=False,
+                                      adjoint=adjoint)
+        return solution.value, solution.stats["num_steps"]
+    per_stage = config.num_steps // stages
+    scales = jnp.repeat(jnp.asarray(config.robust_schedule, z0.dtype), per_stage) * problem.weights.robust_scale
 
-    def step(z, scale):
-        weights = eqx.tree_at(lambda w: w.robust_scale, problem.weights, scale)
-        return stage(z, problem._replace(weights=weights))
+    def at_scale(scale):
+        return problem._replace(weights=eqx.tree_at(lambda w: w.robust_scale, problem.weights, scale))
 
-    z, steps = jax.lax.scan(step, z0, scales)
-    return z, jnp.sum(steps)
+    def with_aux(z, args):
+        return fn(z, args), None
+
+    tags = frozenset()
+    state = solver.init(with_aux, z0, at_scale(scales[0]), {}, jax.eval_shape(fn, z0, problem), None, tags)
+    dynamic, static = eqx.partition(state, eqx.is_array)  # the state's linearisation holds a jaxpr
+
+    def step(i, carry):
+        z, dynamic = carry
+        z, state, _ = solver.step(with_aux, z, at_scale(scales[i]), {}, eqx.combine(dynamic, static), tags)
+        return z, eqx.partition(state, eqx.is_array)[0]
+
+    z, dynamic = jax.lax.fori_loop(0, config.num_steps, step, (z0, dynamic))
+    return z, eqx.combine(dynamic, static).num_steps
 
 
 @jax.jit

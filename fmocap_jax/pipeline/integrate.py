@@ -12,8 +12,8 @@ x64 would mix float64 into a float32 solve.
 
 The fit's weights follow what ran: an untrained module's prediction (the mean pose or mean hand,
 `modules.py`) is a poor prior, MediaPipe's landmarks a rough one, so their prior weights are
-lowered (`fit_weights`), and a start that is not a network's runs the 20 steps with a robust scale
-going from wide to narrow (`robust_schedule`).
+lowered (`fit_weights`), and a start from the landmarks runs the 20 steps with a robust scale going
+from wide to narrow (`robust_schedule`).
 """
 
 from __future__ import annotations
@@ -51,9 +51,11 @@ class IntegrationResult(NamedTuple):
 
 
 LANDMARK_ROBUST_SCHEDULE = (8.0, 4.0, 2.0, 1.0)
-"""`FitConfig.robust_schedule` of a fit whose body start is not a network's (MediaPipe's landmarks,
-the mean pose): the Geman-McClure scale goes from 8x to 1x over the 20 steps (5 each), so limbs
-far from their keypoints are pulled in before outliers are discounted."""
+"""`FitConfig.robust_schedule` of a fit started from MediaPipe's landmarks: the Geman-McClure scale
+goes from 8x to 1x over the 20 steps (5 each), so limbs far from their keypoints are pulled in
+before outliers are discounted. Only with 3D evidence: from the mean pose (no 3D) it halves the 2D
+error on the demo clip but doubles the 3D one (limbs bent the wrong way in depth; 16 frames: 4.7 px
+/ 192 mm against 11.6 px / 83 mm), so that start keeps one stage."""
 
 
 def fit_weights(body_source: str, hand_source: str) -> FitWeights:
@@ -74,9 +76,10 @@ def fit_weights(body_source: str, hand_source: str) -> FitWeights:
 
 
 def robust_schedule(body_source: str) -> tuple[float, ...]:
-    """`FitConfig.robust_schedule` for a body start from `body_source`: one stage after a network
-    (its start is near the keypoints), `LANDMARK_ROBUST_SCHEDULE` otherwise."""
-    return (1.0,) if body_source in ("frankmocap_network", "simulated") else LANDMARK_ROBUST_SCHEDULE
+    """`FitConfig.robust_schedule` for a body start from `body_source`: `LANDMARK_ROBUST_SCHEDULE`
+    from MediaPipe's landmarks, one stage otherwise (a network's start is near the keypoints; the
+    mean pose has no 3D evidence to keep wide-scale steps from bending limbs the wrong way)."""
+    return LANDMARK_ROBUST_SCHEDULE if body_source == "mediapipe_landmarks" else (1.0,)
 
 
 def observation_of(keypoints: np.ndarray, prediction: PersonPrediction) -> KeypointObservation:

@@ -50,7 +50,8 @@ __all__ = ["MODES", "DETECTORS", "EXPORTS", "RunOptions", "RunReport", "module_s
 
 MODES = ("copy-paste", "optimize")
 DETECTORS = ("auto", "openpose", "mediapipe", "none")
-DEFAULT_DETECTION_CONFIDENCE = 0.5
+DEFAULT_DETECTION_CONFIDENCE = 0.3
+"""MediaPipe's person-detection threshold by default (zidane.jpg's man on the right scores 0.38)."""
 EXPORTS = ("obj", "glb", "bvh", "pkl")
 STAGES = ("decode", "detect", "regress", "integrate", "write")
 UNTRAINED_NOTE = ("no {what} weights given: the {what} module is untrained, so each person starts from the "
@@ -230,7 +231,7 @@ def _make_detector(options: RunOptions, num_frames: int | None, video: bool = Fa
         from ..integration.keypoints import MEDIAPIPE_HOLISTIC
         from .mediapipe_detector import MediaPipeDetector
 
-        detector = MediaPipeDetector(static_image_mode=not video,
+        detector = MediaPipeDetector(static_image_mode=not video, max_people=options.max_people,
                                      min_detection_confidence=options.detection_confidence)
         return (lambda f: detector(f.image)), MEDIAPIPE_HOLISTIC, detector.close
     k = OPENPOSE_BODY25_HANDS.num_keypoints
