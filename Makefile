@@ -20,8 +20,12 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/fmocap demo --out demo_output
 
+# The suite on TEST_JOBS processes (most of its time is compiling, one core each), a file per process
+# so that a file's shared fixtures (a pipeline run, a training run) are made once.
+TEST_JOBS ?= 2
+
 test: $(STAMP)
-	$(VENV)/bin/python -m pytest
+	$(VENV)/bin/python -m pytest -n $(TEST_JOBS) --dist loadfile
 
 bench: $(STAMP)
 	$(VENV)/bin/python experiments/bench_body_model.py

@@ -1,6 +1,5 @@
 """Tests of the MediaPipe detector: the landmark mapping, image conversion, search windows, regions
-and the video filter everywhere; the real models where mediapipe imports (`make test` runs this
-file again in .venv-detect, which has it). Real photos with several people: test_mediapipe_real_photos.py.
+and the video filter everywhere; the real models where mediapipe imports (`.venv` has it). Real photos with several people: test_mediapipe_real_photos.py.
 
 Real images: scikit-image's astronaut (512 x 512, shipped inside the package, no download), an
 upper-body portrait; its face, nose and shoulders were located once by eye. Its hands are not

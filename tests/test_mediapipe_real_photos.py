@@ -207,3 +207,17 @@ def test_video_mode_follows_shifting_people_steadily(ultralytics_photos, found):
             np.testing.assert_allclose(shift, [3 * i, 0], atol=4.0)
             widths.append(person.body_box[2])
         assert np.all(np.abs(np.diff(widths)) / np.asarray(widths)[:-1] <= 0.12), widths
+
+
+def test_no_phantoms_in_a_letterboxed_portrait(detector, astronaut):
+    """The astronaut scaled to 480 rows and centred on a 640 x 480 grey canvas, shifted 2 px a frame:
+    the landmark model read extra "people" off her suit (a badge as a face, upside-down bodies at
+    her belt: 2-5 a frame before `_phantom`). One person in every frame, still and in video mode."""
+    small = cv2.resize(astronaut, (480, 480), interpolation=cv2.INTER_AREA)
+    canvas = np.full((480, 640, 3), 114, np.uint8)
+    canvas[:, 80:560] = small
+    frames = [cv2.warpAffine(canvas, np.float32([[1, 0, 2 * i - 8], [0, 1, 0]]), (640, 480),
+                             borderValue=(114, 114, 114)) for i in range(9)]
+    assert [len(detector(f)) for f in frames] == [1] * len(frames)
+    with mpd.MediaPipeDetector(static_image_mode=False) as video:
+        assert [len(video(f)) for f in frames] == [1] * len(frames)

@@ -285,3 +285,31 @@ def test_vmap_rotations_equals_loop():
     batched = jax.jit(jax.vmap(smooth_rotations, in_axes=(0, None, None)))(rots, KJ, ONES)
     for b in range(3):
         np.testing.assert_allclose(batched[b], rot(rots[b], KJ, ONES), atol=1e-13)
+
+
+def test_track_smoothing_keeps_a_still_root_still_when_the_body_box_jitters(embedded_model_path):
+    """`fmocap run --smooth`: the cameras are smoothed in image coordinates. A person standing still
+    whose detected body box (so its crop) jitters from frame to frame has per-crop cameras that
+    jitter in the opposite way; smoothing them relative to each crop would move the root."""
+    from fmocap_jax.body.body_model import SmplxParams, load_smplx
+    from fmocap_jax.geometry.camera import CropInfo, body_camera_for_crop
+    from fmocap_jax.pipeline.exports import _smoothed
+
+    model = load_smplx(embedded_model_path)
+    frames = np.arange(9)
+    rng = np.random.default_rng(0)
+    scale = 224.0 / (300.0 + rng.uniform(-40, 40, len(frames)))  # crop sides 260-340 px
+    top_left = np.array([100.0, 50.0]) + rng.uniform(-30, 30, (len(frames), 2))
+    still = jnp.array([0.9, 0.1, -0.2], jnp.float32)  # the true camera, in the first crop
+    first = CropInfo(jnp.float32(scale[0]), jnp.asarray(top_left[0], jnp.float32))
+    cameras = np.stack([np.asarray(body_camera_for_crop(still, first, CropInfo(jnp.float32(r), jnp.asarray(t, jnp.float32))))
+                        for r, t in zip(scale, top_left)])
+    track = {name: np.repeat(np.asarray(v)[None], len(frames), axis=0)
+             for name, v in SmplxParams.zeros(model)._asdict().items()}
+    track.update(camera=cameras.astype(np.float32), crop_scale=scale, crop_top_left=top_left)
+    smoothed = _smoothed(track, frames)
+    # Image position of the root (body-camera origin) x = x0 + (S / 2)(tx + 1), S = 224 / r, per frame.
+    side = 224.0 / scale
+    root = top_left + 0.5 * side[:, None] * (smoothed["camera"][:, 1:] + 1.0)
+    assert np.ptp(root, axis=0).max() < 0.05, root  # pixels: still
+    np.testing.assert_allclose(smoothed["camera"], cameras, atol=1e-4)

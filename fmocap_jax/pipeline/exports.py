@@ -31,7 +31,7 @@ import numpy as np
 
 from ..files.atomic_files import atomic_write, atomic_write_json
 from ..body.body_model import SmplxModel, SmplxParams, smplx_forward, smplx_joints
-from ..geometry.camera import UPRIGHT as _UPRIGHT, CropInfo, body_camera_to_image
+from ..geometry.camera import UPRIGHT as _UPRIGHT, CropInfo, body_camera_for_crop, body_camera_to_image
 from ..integration.copy_paste import WholeBody
 from ..integration.keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
 from ..integration.smoothing import smooth_whole_body
@@ -100,15 +100,23 @@ def _in_batches(fn, model, arrays: dict[str, np.ndarray], rows: np.ndarray | Non
 
 def _smoothed(track: dict[str, np.ndarray], frames: np.ndarray) -> dict[str, np.ndarray]:
     """The track's parameters and camera smoothed over time with the paper's kernel; gaps get zero
-    weight. Rotations are smoothed on SO(3) (`smooth_rotations`): the paper's per-component filter
+    weight. The cameras are smoothed in image coordinates (all expressed in the track's first crop,
+    then each put back into its frame's crop), so a body box that jitters does not move the root. Rotations are smoothed on SO(3) (`smooth_rotations`): the paper's per-component filter
     fails at angle pi, where a person facing the camera's global orientation lives (a half turn
     about x), since rotation vectors there flip sign from frame to frame."""
     first, count = int(frames[0]), int(frames[-1] - frames[0] + 1)
     rows = frames - first
+    crops = CropInfo(jnp.asarray(track["crop_scale"], jnp.float32), jnp.asarray(track["crop_top_left"], jnp.float32))
+    reference = jax.tree.map(lambda a: a[0], crops)
+    # The cameras in one crop (the track's first), i.e. in image coordinates: each frame's own crop
+    # follows its detection's box, which jitters; smoothing [s, tx, ty] relative to it would carry
+    # that jitter into the root.
+    to_reference = jax.vmap(body_camera_for_crop, in_axes=(0, 0, None))
+    common = dict(track, camera=np.asarray(to_reference(jnp.asarray(track["camera"], jnp.float32), crops, reference)))
     dense = {}
     for name in (*PARAM_FIELDS, "camera"):
-        values = np.repeat(track[name][:1], count, axis=0)
-        values[rows] = track[name]
+        values = np.repeat(common[name][:1], count, axis=0)
+        values[rows] = common[name]
         dense[name] = values
     weights = np.zeros(count, np.float32)
     weights[rows] = 1.0
@@ -118,7 +126,8 @@ def _smoothed(track: dict[str, np.ndarray], frames: np.ndarray) -> dict[str, np.
     out = dict(track)
     for name in PARAM_FIELDS:
         out[name] = np.asarray(getattr(smooth.params, name))[rows].astype(track[name].dtype)
-    out["camera"] = np.asarray(smooth.camera)[rows].astype(track["camera"].dtype)
+    back = jax.vmap(body_camera_for_crop, in_axes=(0, None, 0))(jnp.asarray(smooth.camera)[rows], reference, crops)
+    out["camera"] = np.asarray(back).astype(track["camera"].dtype)
     return out
 
 
@@ -160,7 +169,8 @@ class RunOutputs(NamedTuple):
 def finalize_run(out: Path, model: SmplxModel, input_path: Path, options, mode: str,
                  keypoint_set: KeypointSet | None, notes: list[str], source_fps: float | None, *,
                  progress: RunProgress | None = None, write_times: dict[int, float] | None = None,
-                 source_info: dict | None = None, modules: dict | None = None) -> RunOutputs:
+                 source_info: dict | None = None, modules: dict | None = None,
+                 detector_counts: dict | None = None) -> RunOutputs:
     """Build every output of a run from its records (see the module docstring).
 
     Args:
@@ -170,6 +180,8 @@ def finalize_run(out: Path, model: SmplxModel, input_path: Path, options, mode: 
         summary; None where unknown).
       source_info: what the input held (the summary's `source`).
       modules: what predicted the bodies and hands (the summary's `modules`, `run.module_sources`).
+      detector_counts: what the detector left out (the summary's `detector_counts`; MediaPipe's
+        `people_rejected` and `hands_dropped`), {} if nothing is counted.
     Returns:
       The files, the stages' seconds and the failed outputs (a failed render is recorded, not raised;
       Ctrl-C is raised after the summary records an interrupted render).
@@ -242,7 +254,7 @@ def finalize_run(out: Path, model: SmplxModel, input_path: Path, options, mode: 
 
     summary = {
         "input": str(input_path), "source": source_info or {}, "mode": mode, "detector": options.detector,
-        "modules": modules or {},
+        "modules": modules or {}, "detector_counts": detector_counts or {},
         "keypoint_set": None if keypoint_set is None else keypoint_set.name, "smoothed": bool(options.smooth),
         "notes": notes, "num_frames": len(records),
         "frames": [], "tracks": tracks_summary,

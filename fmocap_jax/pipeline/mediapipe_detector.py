@@ -1,4 +1,4 @@
-"""The optional MediaPipe detector (`fmocap run --detector mediapipe`): every visible person's body
+"""The MediaPipe detector (`fmocap run --detector mediapipe`, the default where it imports): every visible person's body
 and hand keypoints per image, in `MEDIAPIPE_HOLISTIC` order, with MediaPipe's 3D world landmarks.
 
 Route: MediaPipe's own calculator graphs, run person by person. mediapipe 0.10.14's legacy
@@ -159,6 +159,16 @@ MIN_PRESENCE = 0.5
 `min_tracking_confidence`)."""
 MIN_WINDOW = 320
 """The search's windows are at least this many pixels across (smaller images: the whole image only)."""
+TORSO_MARGIN = 0.25
+"""The torso reaches this many shoulder widths beyond each shoulder's side (the arms)."""
+PHANTOM_SIZE = 1.0 / 3.0
+"""A person this much smaller than one found already, with its face inside that one's landmarks'
+extent, is taken for a phantom of the larger body."""
+TORSO_DEPTH = 1.5
+"""Where a hip is unseen, the torso reaches this many shoulder widths below the shoulder."""
+SAME_FACE = 0.12
+"""Two results are one person when their face landmarks' median distance is below this share of
+the size (see `_same_person`)."""
 SAME_PERSON = 0.25
 """Two pose results are one person when the median distance of their 33 landmarks is below this
 fraction of the smaller one's size (hip centre to the top of its body circle)."""
@@ -398,8 +408,58 @@ def _smoothed(new: _Person, previous: _Person) -> _Person:
 
 
 def _same_person(a: _Person, b: _Person) -> bool:
-    gap = np.median(np.linalg.norm(a.pose[:, :2] - b.pose[:, :2], axis=1))
-    return bool(gap < SAME_PERSON * max(min(a.radius, b.radius), 1.0))
+    """One person twice: the 33 landmarks' median distance under `SAME_PERSON` of the size, or the
+    face's 11 (nose, eyes, ears, mouth) under `SAME_FACE` (two readings of one body that differ
+    in the limbs; two people's faces are never that close)."""
+    size = max(min(a.radius, b.radius), 1.0)
+    gaps = np.linalg.norm(a.pose[:, :2] - b.pose[:, :2], axis=1)
+    return bool(np.median(gaps) < SAME_PERSON * size or np.median(gaps[:11]) < SAME_FACE * size)
+
+
+def _torso(person: _Person) -> np.ndarray | None:
+    """(4, 2) pixels: the person's torso quadrilateral (shoulders, then hips, each at least
+    `TORSO_DEPTH` shoulder widths below its shoulder; where a hip is unseen, that point), or None
+    without both shoulders."""
+    pose = person.pose
+    shoulders = pose[[11, 12]]
+    if (shoulders[:, 3] < MIN_VISIBILITY).any():
+        return None
+    width = float(np.linalg.norm(shoulders[0, :2] - shoulders[1, :2]))
+    below = shoulders[:, :2] + np.array([0.0, TORSO_DEPTH * width])
+    hips = np.where((pose[[23, 24], 3] >= MIN_VISIBILITY)[:, None], pose[[23, 24], :2], below)
+    hips[:, 1] = np.maximum(hips[:, 1], below[:, 1])  # at least that deep (the hips of a bent person)
+    quad = np.array([shoulders[0, :2], shoulders[1, :2], hips[1], hips[0]])
+    centre = quad.mean(axis=0)
+    across = (shoulders[0, :2] - shoulders[1, :2]) / max(width, 1e-6)  # widened by TORSO_MARGIN a side
+    side = np.sign((quad - centre) @ across)[:, None]
+    return quad + TORSO_MARGIN * width * side * across
+
+
+def _phantom(person: _Person, found: Sequence[_Person]) -> bool:
+    """Whether the person's nose lies on the torso of a person found already, or it is a much
+    smaller person inside that one's extent: a phantom the landmark model makes of a body's chest
+    (a suit's badge read as a face, upside-down people at its belt: measured on the astronaut
+    scaled to 640 x 480), or a person upside down (its nose below its hips). A real person's face is
+    not seen through someone else's chest."""
+    nose = person.pose[0, :2].astype(np.float32)
+    if nose[1] > person.pose[[23, 24], 1].mean():
+        return True  # head below the hips: upside down, a reading of another body's legs or belt
+    for other in found:
+        torso = _torso(other)
+        if torso is not None and cv2_point_in_polygon(torso, nose):
+            return True
+        (x0, y0), (x1, y1) = other.pose[:, :2].min(axis=0), other.pose[:, :2].max(axis=0)
+        if person.radius < PHANTOM_SIZE * other.radius and x0 <= nose[0] <= x1 and y0 <= nose[1] <= y1:
+            return True  # a small person inside a large one's extent
+    return False
+
+
+def cv2_point_in_polygon(polygon: np.ndarray, point: np.ndarray) -> bool:
+    """Whether `point` (2,) lies inside the (N, 2) polygon (pixels)."""
+    import cv2
+
+    return cv2.pointPolygonTest(polygon.astype(np.float32).reshape(-1, 1, 2), (float(point[0]), float(point[1])),
+                                False) > 0
 
 
 def _explained(top: np.ndarray, found: Sequence[_Person]) -> bool:
@@ -561,7 +621,7 @@ class MediaPipeDetector:
             if person is None or any(_same_person(person, p) for p in found):
                 continue
             person = self._landmarks(rgb, person.roi(), score) or person
-            if not any(_same_person(person, p) for p in found):
+            if not any(_same_person(person, p) for p in found) and not _phantom(person, found):
                 found.append(person)
         return found[known:]
 
@@ -573,7 +633,7 @@ class MediaPipeDetector:
         people, lost = [], False
         for previous in self._tracks:
             person = self._landmarks(rgb, previous.roi(), previous.score)
-            if person is None or any(_same_person(person, p) for p in people):
+            if person is None or any(_same_person(person, p) for p in people) or _phantom(person, people):
                 lost = lost or person is None
                 continue
             person = _smoothed(person, previous)

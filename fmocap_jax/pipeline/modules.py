@@ -210,10 +210,11 @@ def landmark_body_prediction(model: SmplxModel, detections: Sequence[Detection],
     keypoint_set = detections[0].keypoint_set
     rows = np.flatnonzero(keypoint_set.part_mask("body") & (keypoint_set.weight_array > 0))
     ids = tuple(keypoint_set.model_joint_ids[rows].tolist())
-    pose_world = np.stack([np.asarray(d.world_landmarks.pose, np.float32) for d in detections])
+    pose_world = _padded([np.asarray(d.world_landmarks.pose, np.float32) for d in detections])  # few shapes
     with jax.enable_x64(False):
         rotmats = np.asarray(_landmark_rotmats(model, jnp.asarray(pose_world)))
         points = np.asarray(_posed_keypoints(model, jnp.asarray(rotmats), ids), np.float64)
+    rotmats, points = rotmats[:len(detections)], points[:len(detections)]
     out = []
     for det, crop, r, xyz in zip(detections, crops, rotmats, points):
         kp = det.keypoints[rows].copy()

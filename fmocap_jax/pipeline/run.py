@@ -220,8 +220,10 @@ def _load_regressors(options: RunOptions, model: SmplxModel) -> NetworkRegressor
                              landmarks=options.detector == "mediapipe")
 
 
-def _make_detector(options: RunOptions, num_frames: int | None, video: bool = False) -> tuple[Callable[[Frame], list[Detection] | None], KeypointSet | None, Callable[[], None]]:
-    """`(detect(frame) -> detections or None (no keypoints for it), keypoint set, close)`."""
+def _make_detector(options: RunOptions, num_frames: int | None, video: bool, detector_counts: dict) -> tuple[Callable[[Frame], list[Detection] | None], KeypointSet | None, Callable[[], None]]:
+    """`(detect(frame) -> detections or None (no keypoints for it), keypoint set, close)`; MediaPipe's
+    `close` puts its counts (`people_rejected`: mostly unseen people left out; `hands_dropped`:
+    hands that belonged to nobody) into `detector_counts`."""
     if options.detector == "openpose":
         from .openpose import OpenPoseFolder
 
@@ -233,7 +235,12 @@ def _make_detector(options: RunOptions, num_frames: int | None, video: bool = Fa
 
         detector = MediaPipeDetector(static_image_mode=not video, max_people=options.max_people,
                                      min_detection_confidence=options.detection_confidence)
-        return (lambda f: detector(f.image)), MEDIAPIPE_HOLISTIC, detector.close
+
+        def close() -> None:
+            detector_counts.update(people_rejected=detector.people_rejected, hands_dropped=detector.hands_dropped)
+            detector.close()
+
+        return (lambda f: detector(f.image)), MEDIAPIPE_HOLISTIC, close
     k = OPENPOSE_BODY25_HANDS.num_keypoints
 
     def whole_image(f: Frame) -> list[Detection]:
@@ -327,7 +334,9 @@ def run_pipeline(
         load_extra_regressor(options.extra_joint_regressor, model.num_vertices)
     if regressors is None:
         regressors = _load_regressors(options, model)
-    detect, keypoint_set, close_detector = _make_detector(options, source.num_frames, source.kind == "video")
+    detector_counts: dict[str, int] = {}
+    detect, keypoint_set, close_detector = _make_detector(options, source.num_frames, source.kind == "video",
+                                                          detector_counts)
     sources = module_sources(regressors)
     notes = []
     for what, key, mean in (("body regressor", "body", "mean_pose"), ("hand regressor", "hands", "mean_hand")):
@@ -408,7 +417,7 @@ def run_pipeline(
                 notes.append(nobody)
             outputs = finalize_run(out, model, input_path, options, mode, keypoint_set, notes, source.fps,
                                    progress=progress, write_times=write_times, source_info=source_info,
-                                   modules=sources)
+                                   modules=sources, detector_counts=detector_counts)
         finally:
             progress.close()
     per_frame_time = sum(seconds.values())
