@@ -37,7 +37,8 @@ Figures (measured here; the old route is legacy `Pose` + `Hands` on the whole im
 | grace_hopper 512 x 600 | 1 | 1 | 0.14 (0.3); 0.14 |
 | coffee, uniform grey | 0 | 0 | 0.06 (0.1); 0.06 |
 
-Per call (CPU): detector ~0.05 s, landmark model ~0.07 s, Hands ~0.17 s (per person region).
+Per call (CPU): detector ~0.05 s, landmark model ~0.07 s, hand landmark model ~0.05 s per hand
+(MediaPipe Hands on a person's region, palm detection included, took ~0.17 s).
 Not found: bus.jpg's third man (walking out on the right, his face cut by the image edge): the
 BlazePose detector keys on the face and scores him 0.28 in one window only, and the landmark model
 finds him (presence >= 0.5) only on some hand-placed regions, so nothing reliable reaches him; the
@@ -51,9 +52,12 @@ outside the image get confidence 0 (the fit never sees them); others carry their
 person with fewer than `MIN_CONFIDENT_LANDMARKS` confident pose landmarks is not returned
 (counted in `people_rejected`).
 
-Hands, per person: MediaPipe Hands (static mode, up to 2 hands) on the square around the person's
-pose landmarks, `HAND_REGION_SCALE` times larger, padded black beyond the image (skipped where
-neither pose wrist is confident). The hands found are given to this person's wrists:
+Hands, per person: MediaPipe's hand landmark graph (`HandLandmarkCpu`, the model of Hands without
+its palm detector) on each hand's region from the pose landmarks (`hand_roi_from_pose`: wrist,
+pinky and index knuckles, as Holistic does), skipped where that pose wrist is not confident; its
+presence threshold `min_hand_confidence`. Running Hands (palm detection, then landmarks) on the
+whole person's region instead cost ~3x more and found no more hands on bus.jpg and zidane.jpg. The
+hands found are given to this person's wrists:
 
 * Handedness: MediaPipe's hand label assumes a mirrored (selfie) image, so for a normal camera
   image its "Left" is the person's right hand and "Right" the person's left (`unmirrored_side`).
@@ -177,7 +181,12 @@ SMOOTH_VELOCITY = 0.2
 SMOOTH_VISIBILITY = 0.4
 """Video mode's filter of followed people's landmarks (`_smoothed`): the weights of the new
 measurement in the position, the velocity and the visibility."""
-HAND_REGION_SCALE = 1.25
+POSE_HAND_POINTS = ((15, 17, 19), (16, 18, 20))
+"""Pose landmarks of the left and right hand: wrist, pinky knuckle, index knuckle."""
+HAND_ROI_SCALE = 4.0
+HAND_ROI_SHIFT = 0.9
+"""The hand region from the pose: side and centre (`hand_roi_from_pose`), measured on bus.jpg and
+zidane.jpg (the hand landmark model finds the hands it found on Hands' whole-person regions)."""
 """A person's hand search region: the square on its pose landmarks' box, this much larger."""
 _SIDES = ("left", "right")
 _FILL = 0  # the padding of square crops: black, as MediaPipe's own letterboxing
@@ -504,6 +513,42 @@ node {
 }
 """
 
+_HAND_GRAPH = """
+input_stream: "IMAGE:image"
+input_stream: "ROI:roi"
+input_side_packet: "MODEL_COMPLEXITY:model_complexity"
+output_stream: "LANDMARKS:landmarks"
+output_stream: "WORLD_LANDMARKS:world_landmarks"
+output_stream: "HANDEDNESS:handedness"
+node {
+  calculator: "HandLandmarkCpu"
+  input_stream: "IMAGE:image"
+  input_stream: "ROI:roi"
+  input_side_packet: "MODEL_COMPLEXITY:model_complexity"
+  output_stream: "LANDMARKS:landmarks"
+  output_stream: "WORLD_LANDMARKS:world_landmarks"
+  output_stream: "HANDEDNESS:handedness"
+}
+"""
+
+
+def hand_roi_from_pose(pose_px: np.ndarray, side: int) -> _Roi | None:
+    """The region of one hand from the pose landmarks (MediaPipe Holistic's idea, without its recrop
+    model): centred `HAND_ROI_SHIFT` of the way from the wrist to its pinky/index knuckles' centre,
+    `HAND_ROI_SCALE` times the longer of that distance and the knuckles' spread, turned so that the
+    wrist-to-knuckles direction is up. `side`: 0 the person's left hand, 1 the right. None where a
+    point is not finite or the hand has no extent."""
+    wrist, pinky, index = (pose_px[i, :2] for i in POSE_HAND_POINTS[side])
+    if not np.isfinite([wrist, pinky, index]).all():
+        return None
+    knuckles = 0.5 * (pinky + index)
+    direction = knuckles - wrist
+    size = HAND_ROI_SCALE * max(float(np.linalg.norm(direction)), float(np.linalg.norm(pinky - index)))
+    if not size > 1.0:
+        return None
+    centre = wrist + HAND_ROI_SHIFT * direction
+    return _Roi(float(centre[0]), float(centre[1]), size, math.atan2(direction[0], -direction[1]))
+
 
 class MediaPipeDetector:
     """Everyone's MediaPipe pose + hands in BGR images; construct once per run, then call per frame.
@@ -516,7 +561,7 @@ class MediaPipeDetector:
       max_people: at most this many people per image (the most confident detections), or None.
       redetect_every: in video mode, the full search reruns every this many frames (and whenever a
         followed person is lost, or nobody is followed).
-      min_hand_confidence: MediaPipe Hands' palm detection threshold, 0..1.
+      min_hand_confidence: the hand landmark model's presence threshold, 0..1.
     Attributes:
       hands_dropped: hands found in people's regions but given to nobody (`assign_hands`), so far.
       people_rejected: people found with fewer than `MIN_CONFIDENT_LANDMARKS` confident pose
@@ -556,12 +601,14 @@ class MediaPipeDetector:
                 graph_config=_LANDMARK_GRAPH, side_inputs={"model_complexity": 1},
                 calculator_params={"poselandmarkbyroicpu__tensorstoposelandmarksandsegmentation__"
                                    "ThresholdingCalculator.threshold": MIN_PRESENCE})
-            hands = solutions.hands.Hands(static_image_mode=True, max_num_hands=2, model_complexity=1,
-                                          min_detection_confidence=min_hand_confidence)
+            hands = solution_base.SolutionBase(graph_config=_HAND_GRAPH, side_inputs={"model_complexity": 1},
+                                               calculator_params={
+                                                   "handlandmarkcpu__ThresholdingCalculator.threshold":
+                                                   float(min_hand_confidence)})
             blank = np.zeros((64, 64, 3), np.uint8)  # nobody: opens the graphs' models now
             detect.process(blank)
             landmark.process({"image": blank, "roi": self._normalized(_Roi(32, 32, 64, 0), blank.shape)})
-            hands.process(blank)
+            hands.process({"image": blank, "roi": self._normalized(_Roi(32, 32, 64, 0), blank.shape)})
         self._models = (detect, landmark, hands)
         self.static_image_mode = bool(static_image_mode)
         self.max_people = max_people
@@ -645,22 +692,23 @@ class MediaPipeDetector:
         return people
 
     def _hands(self, rgb: np.ndarray, person: _Person, confidence: np.ndarray):
-        """MediaPipe Hands on the person's region: (21, 2) pixel landmarks, (21, 3) world landmarks
-        and the handedness label per hand found, [] where neither pose wrist is confident."""
-        if not confidence[list(POSE_WRISTS)].any():
-            return []
-        xy = person.pose[:, :2]
-        (x0, y0), (x1, y1) = xy.min(axis=0), xy.max(axis=0)
-        side = int(math.ceil(HAND_REGION_SCALE * max(x1 - x0, y1 - y0, 1.0)))
-        left, top = int(round((x0 + x1 - side) / 2)), int(round((y0 + y1 - side) / 2))
-        result = self._models[2].process(_square_crop(rgb, left, top, side))
+        """The hand landmark model on each hand's region from the pose (`hand_roi_from_pose`; a hand
+        whose pose wrist is not confident is skipped): (21, 2) pixel landmarks, (21, 3) world
+        landmarks and the handedness label per hand found."""
+        height, width = rgb.shape[:2]
         hands = []
-        for points, world, handedness in zip(result.multi_hand_landmarks or (),
-                                             result.multi_hand_world_landmarks or (),
-                                             result.multi_handedness or ()):
-            pixels = np.array([(left + p.x * side, top + p.y * side) for p in points.landmark])
-            metres = np.array([(p.x, p.y, p.z) for p in world.landmark])
-            hands.append((pixels, metres, handedness.classification[0].label))
+        for side in (0, 1):
+            if not confidence[POSE_WRISTS[side]]:
+                continue
+            roi = hand_roi_from_pose(person.pose, side)
+            if roi is None:
+                continue
+            result = self._models[2].process({"image": rgb, "roi": self._normalized(roi, rgb.shape)})
+            if result.landmarks is None or result.world_landmarks is None or result.handedness is None:
+                continue
+            pixels = np.array([(p.x * width, p.y * height) for p in result.landmarks.landmark])
+            metres = np.array([(p.x, p.y, p.z) for p in result.world_landmarks.landmark])
+            hands.append((pixels, metres, result.handedness.classification[0].label))
         return hands
 
     def _detection(self, rgb: np.ndarray, person: _Person) -> Detection | None:
