@@ -2,8 +2,9 @@
 
 `copy-paste` runs `copy_and_paste` (paper eq. 7-8); `optimize` runs `fit_whole_body_frames`
 (paper eq. 9, 20 Levenberg-Marquardt steps) from copy-and-paste without Γ under the prior with Γ.
-People are batched over a chunk of frames and padded to a multiple of `FIT_BATCH`, so one compiled
-program serves every chunk (compiling the fit takes ~30 s on 2 cores; a new batch size would
+People are batched over a chunk of frames and padded to `FIT_BATCH` times a power of two
+(`batch_bucket`: 8, 16, 32, ...), so a few compiled programs serve every chunk whatever the number
+of people (compiling the fit takes ~30 s on 2 cores; a new batch size would
 compile again).
 
 Runs in 32-bit JAX (`jax.enable_x64(False)`) whatever the process's setting: the pipeline's arrays
@@ -31,13 +32,14 @@ from ..integration.keypoints import KeypointSet
 from ..integration.kinematics import keypoints_3d
 from ..integration.objective import FitWeights, KeypointObservation, mean_reprojection_px
 from ..integration.optimize import FitConfig, fit_whole_body_frames
-from .modules import PersonPrediction
+from .modules import PersonPrediction, batch_bucket
 
 __all__ = ["FIT_BATCH", "IntegrationResult", "LANDMARK_ROBUST_SCHEDULE", "fit_weights", "integrate_people",
            "observation_of", "robust_schedule"]
 
 FIT_BATCH = 8
-"""People per compiled integration batch (padded)."""
+"""People per compiled integration batch (padded), the smallest bucket of `modules.batch_bucket`."""
+
 
 
 class IntegrationResult(NamedTuple):
@@ -150,7 +152,7 @@ def integrate_people(
 
 def _integrate(model, mode, predictions, observations, config) -> list[IntegrationResult]:
     n = len(predictions)
-    size = -(-n // FIT_BATCH) * FIT_BATCH
+    size = batch_bucket(n, FIT_BATCH)
     batch = _stack([(p.body, p.left_hand, p.right_hand, p.hands_present) for p in predictions], size)
     prior = _copy_paste_batch(model, *batch)
     if mode == "copy-paste":

@@ -64,6 +64,7 @@ from .sources import Frame
 
 __all__ = [
     "BATCH_QUANTUM",
+    "batch_bucket",
     "MEAN_BODY_CAMERA_PARTS",
     "NetworkRegressors",
     "PersonPrediction",
@@ -75,6 +76,16 @@ __all__ = [
 
 BATCH_QUANTUM = 4
 """Network batches are padded to a multiple of this many crops."""
+
+
+def batch_bucket(n: int, quantum: int) -> int:
+    """The padded size of a batch of `n` items: `quantum` times the smallest power of two that holds
+    them (a chunk of 8 frames with 1-4 people a frame compiles 8, 16 and 32 only, not every
+    multiple of 8 between)."""
+    groups = max(-(-n // quantum), 1)
+    return quantum * (1 << (groups - 1).bit_length())
+
+
 MEAN_BODY_CAMERA_PARTS = ("neck", "right_hip", "left_hip", "right_knee", "left_knee", "right_ankle",
                           "left_ankle", "pelvis", "right_shoulder", "left_shoulder")
 """SMPL-X joints whose keypoints place the untrained body's camera (the arms are left out: the rest
@@ -210,7 +221,9 @@ def landmark_body_prediction(model: SmplxModel, detections: Sequence[Detection],
     keypoint_set = detections[0].keypoint_set
     rows = np.flatnonzero(keypoint_set.part_mask("body") & (keypoint_set.weight_array > 0))
     ids = tuple(keypoint_set.model_joint_ids[rows].tolist())
-    pose_world = _padded([np.asarray(d.world_landmarks.pose, np.float32) for d in detections])  # few shapes
+    poses = [np.asarray(d.world_landmarks.pose, np.float32) for d in detections]
+    pose_world = np.zeros((batch_bucket(len(poses), BATCH_QUANTUM), *poses[0].shape), np.float32)  # few shapes
+    pose_world[:len(poses)] = np.stack(poses)
     with jax.enable_x64(False):
         rotmats = np.asarray(_landmark_rotmats(model, jnp.asarray(pose_world)))
         points = np.asarray(_posed_keypoints(model, jnp.asarray(rotmats), ids), np.float64)
