@@ -30,8 +30,10 @@ def _check_pipeline(notebook, stdout: str) -> None:
     rows = _table_rows(stdout, 3)  # run, body mm, hand mm, 2D px
     raw, on_so3 = rows["smooth=False"], rows["here, on SO(3)"]
     assert on_so3[0] < raw[0] and on_so3[1] < raw[1], rows
-    # the pipeline smooths rotations on SO(3), as the notebook does itself
-    assert all(abs(a - b) <= 0.05 for a, b in zip(rows["smooth=True"], on_so3)), rows
+    # the pipeline smooths rotations on SO(3), as the notebook does itself (the same 3D errors), and
+    # the cameras in image coordinates (the notebook smooths the per-crop cameras: a larger 2D error)
+    assert all(abs(a - b) <= 0.05 for a, b in zip(rows["smooth=True"][:2], on_so3[:2])), rows
+    assert rows["smooth=True"][2] < on_so3[2], rows
     assert rows["here, per component"][0] > 2 * raw[0], rows  # the per-component filter fails at angle pi
 
 

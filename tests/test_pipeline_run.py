@@ -383,7 +383,7 @@ def test_bad_inputs_exit_2_with_one_line(tmp_path, capsys, clip, embedded_model_
     empty.mkdir()
     _one_line_error(capsys, ["run", str(empty), "--keypoints", kp, "--out", out], "empty")
     _one_line_error(capsys, ["run", video, "--keypoints", str(tmp_path / "nokp"), "--out", out], "nokp")
-    _one_line_error(capsys, ["run", video, "--out", out], "--keypoints")
+    _one_line_error(capsys, ["run", video, "--detector", "openpose", "--out", out], "--keypoints")
     _one_line_error(capsys, ["run", video, "--detector", "none", "--out", out], "--body-checkpoint")
     garbage = tmp_path / "body.pt"
     garbage.write_bytes(b"garbage")

@@ -242,7 +242,7 @@ def _rest_points(model: SmplxModel) -> Float[Array, "76 3"]:
 
 
 def _pairs(template: str, table: dict) -> np.ndarray:
-    return np.array([table[template.format(side)] for side in _SIDES])
+    return np.array([table[template.format(side)] for side in _SIDES], np.int32)
 
 
 def _pose(name: str) -> np.ndarray:
@@ -272,7 +272,7 @@ _LIMB_FRONT = np.array([[0.0, 0.0, 1.0]] * 2 + [[0.0, 0.0, -1.0]] * 2)
 """Where each limb's lower bone bends at rest (model frame): elbows forward, knees backward."""
 _LIMB_NEUTRAL = np.stack([_rotation_z(-NEUTRAL_ARM_ANGLE), _rotation_z(NEUTRAL_ARM_ANGLE), np.eye(3), np.eye(3)])
 """The local rotation of an unseen limb's top joint: arms hanging down, legs straight."""
-_PARENTS = np.array(skeleton.PARENTS[1:22])
+_PARENTS = np.array(skeleton.PARENTS[1:22], np.int32)
 
 
 @jax.jit
@@ -406,7 +406,8 @@ def body_prediction_from_world_landmarks(
 
 _FINGER_ORDER = ("index", "middle", "pinky", "ring", "thumb")
 """SMPL-X's finger order in `hand_pose` (three rows each, knuckle first)."""
-_FINGER_LANDMARKS = np.array([[5, 6, 7, 8], [9, 10, 11, 12], [17, 18, 19, 20], [13, 14, 15, 16], [1, 2, 3, 4]])
+_FINGER_LANDMARKS = np.array([[5, 6, 7, 8], [9, 10, 11, 12], [17, 18, 19, 20], [13, 14, 15, 16], [1, 2, 3, 4]],
+                             np.int32)
 """(5, 4) per finger in `_FINGER_ORDER`, its MediaPipe / OpenPose hand landmarks, knuckle to tip."""
 _FINGER_LIMITS = np.array([[FINGER_FLEXION_LIMITS[k]] * 4 + [(-3.0, 3.0, np.pi / 2)] for k in range(3)])
 """(3, 5, 3) limits per level and finger; the thumb's leave every direction as it is (short of
@@ -441,7 +442,7 @@ def hand_params_from_world_landmarks(
     dtype = model.J_template.dtype
     points, _ = _clean(hand_world.astype(dtype), jnp.ones(21, dtype))
     joint_ids = skeleton.LEFT_HAND_OPENPOSE_JOINTS if side == "left" else skeleton.RIGHT_HAND_OPENPOSE_JOINTS
-    rest = _rest_points(model)[np.asarray(joint_ids)]  # (21, 3) the flat hand, OpenPose order
+    rest = _rest_points(model)[np.asarray(joint_ids, np.int32)]  # (21, 3) the flat hand, OpenPose order
     limits = jnp.asarray(_FINGER_LIMITS, dtype)
 
     wrist, wrist_ok = _frame_rotations(points[9] - points[0], points[5] - points[17],
