@@ -137,3 +137,21 @@ def test_portraits_are_not_left_in_the_t_pose(photo_run):
         width = np.linalg.norm(joints[16] - joints[17])
         for shoulder, elbow in ((16, 18), (17, 19)):  # arms along the body: elbows well below the shoulders
             assert joints[elbow, 1] - joints[shoulder, 1] > 0.5 * width, (name, shoulder, joints[[shoulder, elbow]])
+
+
+def test_a_photo_with_nobody_is_an_empty_frame_and_said_so(tmp_path, capsys, embedded_model_path):
+    from skimage import data
+
+    from fmocap_jax.cli import main
+
+    photo = tmp_path / "coffee.png"
+    cv2.imwrite(str(photo), cv2.cvtColor(data.coffee(), cv2.COLOR_RGB2BGR))
+    out = tmp_path / "out"
+    code = main(["run", str(photo), "--out", str(out), "--smplx-model", str(embedded_model_path), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert "nobody was found in any of the 1 frames" in err and "--detection-confidence" in err
+    assert "Traceback" not in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["frames"][0]["people"] == [] and summary["frames"][0]["problem"] is None
+    assert summary["tracks"] == [] and any("nobody was found" in n for n in summary["notes"])
