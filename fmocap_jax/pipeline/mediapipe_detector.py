@@ -486,50 +486,28 @@ def _square_crop(rgb: np.ndarray, x0: int, y0: int, side: int) -> np.ndarray:
     return canvas
 
 
-_DETECTION_GRAPH = """
-input_stream: "IMAGE:image"
-output_stream: "DETECTIONS:detections"
-node {
-  calculator: "PoseDetectionCpu"
-  input_stream: "IMAGE:image"
-  output_stream: "DETECTIONS:detections"
-}
-"""
-_LANDMARK_GRAPH = """
-input_stream: "IMAGE:image"
-input_stream: "ROI:roi"
-input_side_packet: "MODEL_COMPLEXITY:model_complexity"
-output_stream: "LANDMARKS:landmarks"
-output_stream: "WORLD_LANDMARKS:world_landmarks"
-output_stream: "AUXILIARY_LANDMARKS:auxiliary_landmarks"
-node {
-  calculator: "PoseLandmarkByRoiCpu"
-  input_stream: "IMAGE:image"
-  input_stream: "ROI:roi"
-  input_side_packet: "MODEL_COMPLEXITY:model_complexity"
-  output_stream: "LANDMARKS:landmarks"
-  output_stream: "WORLD_LANDMARKS:world_landmarks"
-  output_stream: "AUXILIARY_LANDMARKS:auxiliary_landmarks"
-}
-"""
+def one_node_graph(calculator: str, inputs: Sequence[str], outputs: Sequence[str],
+                   side_inputs: Sequence[str] = ()) -> str:
+    """A MediaPipe graph config (text format) running one registered (sub)graph, its streams and side
+    packets passed through under the same names (`"TAG:name"`)."""
+    def lines(kind: str, items: Sequence[str], indent: str = "") -> str:
+        return "".join(f'{indent}{kind}: "{item}"\n' for item in items)
 
-_HAND_GRAPH = """
-input_stream: "IMAGE:image"
-input_stream: "ROI:roi"
-input_side_packet: "MODEL_COMPLEXITY:model_complexity"
-output_stream: "LANDMARKS:landmarks"
-output_stream: "WORLD_LANDMARKS:world_landmarks"
-output_stream: "HANDEDNESS:handedness"
-node {
-  calculator: "HandLandmarkCpu"
-  input_stream: "IMAGE:image"
-  input_stream: "ROI:roi"
-  input_side_packet: "MODEL_COMPLEXITY:model_complexity"
-  output_stream: "LANDMARKS:landmarks"
-  output_stream: "WORLD_LANDMARKS:world_landmarks"
-  output_stream: "HANDEDNESS:handedness"
-}
-"""
+    streams = (("input_stream", inputs), ("input_side_packet", side_inputs), ("output_stream", outputs))
+    outer = "".join(lines(kind, items) for kind, items in streams)
+    inner = "".join(lines(kind, items, "  ") for kind, items in streams)
+    return f'{outer}node {{\n  calculator: "{calculator}"\n{inner}}}\n'
+
+
+_DETECTION_GRAPH = one_node_graph("PoseDetectionCpu", ["IMAGE:image"], ["DETECTIONS:detections"])
+_LANDMARK_GRAPH = one_node_graph(
+    "PoseLandmarkByRoiCpu", ["IMAGE:image", "ROI:roi"],
+    ["LANDMARKS:landmarks", "WORLD_LANDMARKS:world_landmarks", "AUXILIARY_LANDMARKS:auxiliary_landmarks"],
+    ["MODEL_COMPLEXITY:model_complexity"])
+_HAND_GRAPH = one_node_graph(
+    "HandLandmarkCpu", ["IMAGE:image", "ROI:roi"],
+    ["LANDMARKS:landmarks", "WORLD_LANDMARKS:world_landmarks", "HANDEDNESS:handedness"],
+    ["MODEL_COMPLEXITY:model_complexity"])
 
 
 def hand_roi_from_pose(pose_px: np.ndarray, side: int) -> _Roi | None:
