@@ -264,6 +264,19 @@ def test_track_ends_and_new_person_gets_new_id():
     assert ids[23] == [2, 3]  # both tracks ended (12 frames unseen > max_gap)
 
 
+def test_a_change_of_image_size_ends_every_track():
+    """A folder of unrelated photos: the same person position in two photos of different sizes is
+    not one track (and `--smooth` never averages them); the same size continues the track."""
+    a = det(person(150, 240, seed=1))
+    frames = [[a], [a], [a], [a]]
+    assert link_tracks(frames) == [[0]] * 4
+    assert link_tracks(frames, image_sizes=[(480, 640), (480, 640), (600, 512), (600, 512)]) == [[0], [0], [1], [1]]
+    assert link_tracks(frames, image_sizes=[None] * 4) == [[0]] * 4
+    tracker = Tracker()
+    assert [tracker.update(f, size) for f, size in zip(frames, [(480, 640), (512, 512), None, (512, 512)])] == \
+        [[0], [1], [1], [1]]
+
+
 def test_short_gap_keeps_id():
     walk = [det(person(100 + 10 * t, 240)) for t in range(20)]
     frames = [[walk[t]] if not 5 <= t < 12 else [] for t in range(20)]  # 7 frames unseen

@@ -192,7 +192,8 @@ def finalize_run(out: Path, model: SmplxModel, input_path: Path, options, mode: 
     records = _records(out)
     fps = source_fps or DEFAULT_FPS
     kset = keypoint_set or OPENPOSE_BODY25_HANDS
-    track_ids = link_tracks([_detections(r, kset) for r in records]) if keypoint_set is not None else \
+    track_ids = link_tracks([_detections(r, kset) for r in records],
+                            image_sizes=[r.meta["image_size"] for r in records]) if keypoint_set is not None else \
         [list(range(r.num_people)) for r in records]  # no keypoints: people in area order
     members: dict[int, list[tuple[int, int]]] = defaultdict(list)
     for f, ids in enumerate(track_ids):

@@ -20,6 +20,8 @@ unmatched detection starts a new track. A track unseen for more than `max_gap` f
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
@@ -128,10 +130,20 @@ class Tracker:
         self.num_tracks = 0
         """Tracks started so far (the next new track's id)."""
         self._tracks: _Tracks | None = None  # made at the first detection (its keypoint count)
+        self._image_size: tuple[int, int] | None = None
 
-    def update(self, detections: list[Detection]) -> list[int]:
-        """Track ids of one frame's detections, in their order (distinct within the frame)."""
+    def update(self, detections: list[Detection], image_size: tuple[int, int] | None = None) -> list[int]:
+        """Track ids of one frame's detections, in their order (distinct within the frame).
+
+        `image_size` (H, W): where it differs from the previous frame's, every live track ends (the
+        frames are not one video: a folder of unrelated photos), so people of different photos are
+        never linked (and never smoothed together)."""
         self.frame += 1
+        if image_size is not None:
+            size = tuple(int(v) for v in image_size)
+            if self._image_size is not None and size != self._image_size:
+                self._tracks = None
+            self._image_size = size
         frame, tracks = self.frame, self._tracks
         if tracks is not None:
             alive = frame - tracks.frame - 1 <= self.max_gap
@@ -165,9 +177,12 @@ class Tracker:
 
 
 def link_tracks(frames: list[list[Detection]], max_gap: int = DEFAULT_MAX_GAP,
-                max_cost: float = DEFAULT_MAX_COST) -> list[list[int]]:
-    """Track ids for recorded frames: per frame, a list parallel to its detections.
+                max_cost: float = DEFAULT_MAX_COST,
+                image_sizes: Sequence[tuple[int, int] | None] | None = None) -> list[list[int]]:
+    """Track ids for recorded frames: per frame, a list parallel to its detections. `image_sizes`:
+    each frame's (H, W) or None (a change of size ends every track, `Tracker.update`).
 
     Deterministic, and the same as feeding the frames to one `Tracker` in order."""
     tracker = Tracker(max_gap=max_gap, max_cost=max_cost)
-    return [tracker.update(detections) for detections in frames]
+    sizes = image_sizes if image_sizes is not None else [None] * len(frames)
+    return [tracker.update(detections, size) for detections, size in zip(frames, sizes)]
