@@ -58,3 +58,17 @@ def ultralytics_photos(tmp_path_factory) -> dict[str, np.ndarray]:
     with zipfile.ZipFile(wheels[0]) as wheel:
         return {name: cv2.imdecode(np.frombuffer(wheel.read(f"ultralytics/assets/{name}.jpg"), np.uint8),
                                    cv2.IMREAD_COLOR) for name in ("zidane", "bus")}
+
+
+SLOWEST_FILES = ("test_hand_training.py", "test_integration_optimize.py", "test_notebooks.py", "test_pipeline_run.py",
+                 "test_cli.py", "test_integration_exemplar.py", "test_integration_geometry.py", "test_body_training.py",
+                 "test_smoothing.py", "test_training_runs.py", "test_real_photos_pipeline.py")
+"""The files with the most compiling (a fresh clone's `--durations`), longest first."""
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """The slowest files first, each file's tests kept together and in order: `make test` hands files
+    to its 2 processes as they free up (`--dist loadfile`), so a long file started last would keep one
+    process busy while the other idles (longest-first scheduling)."""
+    rank = {name: i for i, name in enumerate(SLOWEST_FILES)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
