@@ -55,9 +55,8 @@ from ..integration.kinematics import keypoints_3d
 from ..integration.wrist import HAND_ORDER, wrist_global_to_local, wrist_local_to_global
 from ..regressors.preprocess import body_crop, hand_crop, unflip_left_hand_output
 from ..regressors.outputs import (BodyPrediction, HandPrediction, body_prediction_joints_image,
-                                 hand_prediction_from_vector)
+                                 body_prediction_to_smplx, hand_prediction_from_vector)
 from ..regressors.frankmocap import BodyRegressor, HandRegressor, body_regressor, hand_regressor
-from ..regressors.outputs import body_prediction_to_smplx
 from .detection import Detection, hand_box_from_points
 from .records import ModuleOutputs
 from .sources import Frame
