@@ -192,20 +192,24 @@ def test_max_people(found, ultralytics_photos):
 
 def test_video_mode_follows_shifting_people_steadily(ultralytics_photos, found):
     """bus.jpg shifted 3 px to the right per frame, 10 frames: the same people in every frame, each
-    person's keypoints moving with the image, the body box's width steady."""
+    person's keypoints moving with the image, the body box's width steady, and each keeping its
+    `follows` id (the run's warm start of a fit from its previous frame relies on it)."""
     image = ultralytics_photos["bus"]
     reference = found["bus"][1]
     with mpd.MediaPipeDetector(static_image_mode=False, redetect_every=15) as det:
         frames = [det(np.roll(image, 3 * i, axis=1)) for i in range(10)]
     assert all(len(people) == len(reference) for people in frames), [len(p) for p in frames]
+    assert all(p.follows is None for p in reference)  # still images: nobody is followed
     for start in reference:
-        widths = []
+        widths, ids = [], []
         for i, people in enumerate(frames):
             person = min(people, key=lambda p: np.linalg.norm(p.keypoints[0, :2] - start.keypoints[0, :2] - [3 * i, 0]))
             both = (person.keypoints[:33, 2] > 0) & (start.keypoints[:33, 2] > 0)
             shift = np.median(person.keypoints[:33][both, :2] - start.keypoints[:33][both, :2], axis=0)
             np.testing.assert_allclose(shift, [3 * i, 0], atol=4.0)
             widths.append(person.body_box[2])
+            ids.append(person.follows)
+        assert ids[0] is not None and ids == [ids[0]] * len(ids), ids
         assert np.all(np.abs(np.diff(widths)) / np.asarray(widths)[:-1] <= 0.12), widths
 
 

@@ -68,6 +68,9 @@ class Detection:
     """`(left, right)`, each (4,) float64 `(x, y, w, h)` or None (hand not found)."""
     world_landmarks: WorldLandmarks | None = None
     """3D landmarks where the detector gives them (MediaPipe), else None."""
+    follows: int | None = None
+    """A detector that follows people through a video (MediaPipe in video mode): the id of the person
+    followed, the same in consecutive frames while the detector keeps following them; else None."""
 
 
 def _confident(points: np.ndarray) -> np.ndarray:

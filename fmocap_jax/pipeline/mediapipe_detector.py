@@ -390,6 +390,7 @@ class _Person:
     world: np.ndarray  # (33, 4) metres + visibility
     aux: np.ndarray  # (2, 2) the alignment points (hip centre, top of the body circle), pixels
     velocity: np.ndarray | None = None  # video mode: (35, 2) pixels per frame of pose and aux points
+    follows: int | None = None  # video mode: the id of the person followed (`Detection.follows`)
 
     @property
     def radius(self) -> float:
@@ -413,7 +414,7 @@ def _smoothed(new: _Person, previous: _Person) -> _Person:
     pose[:, :2] = points[:NUM_POSE_LANDMARKS]
     pose[:, 3] = previous.pose[:, 3] + SMOOTH_VISIBILITY * (new.pose[:, 3] - previous.pose[:, 3])
     return _Person(new.score, pose, new.world, points[NUM_POSE_LANDMARKS:],
-                   velocity + SMOOTH_VELOCITY * residual)
+                   velocity + SMOOTH_VELOCITY * residual, previous.follows)
 
 
 def _same_person(a: _Person, b: _Person) -> bool:
@@ -596,6 +597,7 @@ class MediaPipeDetector:
         self._tracks: list[_Person] = []
         self._track_shape: tuple[int, ...] | None = None
         self._since_search = 0
+        self._followed = 0  # video mode: people followed so far (the next `follows` id)
 
     # --- the stages -----------------------------------------------------------------------------
 
@@ -665,7 +667,9 @@ class MediaPipeDetector:
             people.append(person)
         self._since_search += 1
         if lost or not people or self._since_search >= self.redetect_every:
-            people += self._search(rgb, people)
+            for person in self._search(rgb, people):
+                person.follows, self._followed = self._followed, self._followed + 1
+                people.append(person)
             self._since_search = 0
         return people
 
@@ -712,7 +716,7 @@ class MediaPipeDetector:
             self.people_rejected += 1
             return None
         world_hands = [None if s is None else np.asarray(hands[s][1], np.float64) for s in sides]
-        return dataclasses.replace(detection, world_landmarks=WorldLandmarks(
+        return dataclasses.replace(detection, follows=person.follows, world_landmarks=WorldLandmarks(
             pose=np.asarray(person.world, np.float64), left_hand=world_hands[0], right_hand=world_hands[1]))
 
     # --- the interface --------------------------------------------------------------------------
