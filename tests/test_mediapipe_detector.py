@@ -185,6 +185,29 @@ def test_video_filter_follows_constant_motion_without_lag():
     assert np.all(flicker.pose[:, 3] > mpd.MIN_VISIBILITY)  # one low frame does not drop a landmark
 
 
+def test_two_lanes_keep_the_order_and_give_each_lane_its_items_in_turn():
+    """`_on_two_lanes`: even-numbered items on lane 0, odd ones on lane 1, each lane's in order (a
+    lane's graph never runs two calls at once), the results in the items' order."""
+    import concurrent.futures
+    import threading
+
+    det = object.__new__(mpd.MediaPipeDetector)
+    calls, lock = [], threading.Lock()
+
+    def work(item, lane):
+        with lock:
+            calls.append((lane, item))
+        return item * 10
+
+    with concurrent.futures.ThreadPoolExecutor(max_workers=2) as det._pool:
+        assert det._on_two_lanes(work, [0, 1, 2, 3, 4]) == [0, 10, 20, 30, 40]
+        assert [item for lane, item in calls if lane == 0] == [0, 2, 4]
+        assert [item for lane, item in calls if lane == 1] == [1, 3]
+        calls.clear()
+        assert det._on_two_lanes(work, [7]) == [70] and calls == [(0, 7)]
+        assert det._on_two_lanes(work, []) == []
+
+
 def test_without_mediapipe_the_detector_is_a_one_line_error(monkeypatch):
     monkeypatch.setitem(sys.modules, "mediapipe", None)  # makes `import mediapipe` fail
     with pytest.raises(FmocapError, match="`detect` extra") as info:

@@ -225,3 +225,31 @@ def test_no_phantoms_in_a_letterboxed_portrait(detector, astronaut):
     assert [len(detector(f)) for f in frames] == [1] * len(frames)
     with mpd.MediaPipeDetector(static_image_mode=False) as video:
         assert [len(video(f)) for f in frames] == [1] * len(frames)
+
+
+def test_two_lanes_give_the_one_lane_results(ultralytics_photos, found, monkeypatch):
+    """The graphs' independent calls run on two lanes at once (`_on_two_lanes`: hands, the people
+    followed, the search's windows); every call on lane 0, one after the other, gives the same
+    detections, to the bit: zidane's two men still, and in video mode over 4 shifted frames."""
+    image = ultralytics_photos["zidane"]
+    frames = [np.roll(image, 3 * i, axis=1) for i in range(4)]
+
+    def run(det, images):
+        return [[(d.keypoints, d.world_landmarks, d.follows) for d in det(f)] for f in images]
+
+    with mpd.MediaPipeDetector(static_image_mode=False) as video:
+        concurrent = [[(d.keypoints, d.world_landmarks, None) for d in found["zidane"][1]]] + run(video, frames)
+    monkeypatch.setattr(mpd.MediaPipeDetector, "_on_two_lanes",
+                        lambda self, work, items: [work(item, 0) for item in items])
+    with mpd.MediaPipeDetector() as still, mpd.MediaPipeDetector(static_image_mode=False) as video:
+        sequential = run(still, [image]) + run(video, frames)
+    assert [len(people) for people in concurrent] == [len(people) for people in sequential] == [2] * 5
+    for people, again in zip(concurrent, sequential):
+        for (keypoints, world, follows), (keypoints_1, world_1, follows_1) in zip(people, again):
+            np.testing.assert_array_equal(keypoints, keypoints_1)
+            assert follows == follows_1
+            for part in ("pose", "left_hand", "right_hand"):
+                a, b = getattr(world, part), getattr(world_1, part)
+                assert (a is None) == (b is None)
+                if a is not None:
+                    np.testing.assert_array_equal(a, b)

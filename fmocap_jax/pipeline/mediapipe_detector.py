@@ -101,12 +101,19 @@ XNNPACK delegate" and absl's "All log messages before absl::InitializeLog()") is
 error and fatal lines (`E...`, `F...`) and anything else stay. The protobuf deprecation warning
 alone is filtered out of Python's warnings.
 
+Two cores: each MediaPipe graph runs on one core, and `SolutionBase.process` releases the GIL, so
+the detector holds two of each graph (two lanes) and runs independent calls on both at once
+(`_on_two_lanes`): a person's two hands, the landmark model of the people followed, the search's
+detector windows. The graphs are stateless (regions in, landmarks out), so the results are the same
+as one after the other; the logic that combines them stays sequential, in the same order.
+
 Inputs: (H, W, 3) BGR, (H, W, 4) BGRA or (H, W) grayscale images, uint8 or uint16
 (`as_bgr_uint8`).
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import dataclasses
 import math
@@ -571,24 +578,24 @@ class MediaPipeDetector:
 
         warnings.filterwarnings("ignore", message=_PROTOBUF_DEPRECATION, category=UserWarning)
         self._rect = rect_pb2.NormalizedRect
+        configs = {
+            "detect": dict(graph_config=_DETECTION_GRAPH, calculator_params={
+                "posedetectioncpu__TensorsToDetectionsCalculator.min_score_thresh": float(min_detection_confidence)}),
+            "landmark": dict(graph_config=_LANDMARK_GRAPH, side_inputs={"model_complexity": 1}, calculator_params={
+                "poselandmarkbyroicpu__tensorstoposelandmarksandsegmentation__ThresholdingCalculator.threshold":
+                MIN_PRESENCE}),
+            "hand": dict(graph_config=_HAND_GRAPH, side_inputs={"model_complexity": 1}, calculator_params={
+                "handlandmarkcpu__ThresholdingCalculator.threshold": float(min_hand_confidence)})}
+        blank = np.zeros((64, 64, 3), np.uint8)  # nobody: opens the graphs' models now
+        region = {"image": blank, "roi": self._normalized(_Roi(32, 32, 64, 0), blank.shape)}
         with _quiet_native_stderr():
-            detect = solution_base.SolutionBase(
-                graph_config=_DETECTION_GRAPH,
-                calculator_params={"posedetectioncpu__TensorsToDetectionsCalculator.min_score_thresh":
-                                   float(min_detection_confidence)})
-            landmark = solution_base.SolutionBase(
-                graph_config=_LANDMARK_GRAPH, side_inputs={"model_complexity": 1},
-                calculator_params={"poselandmarkbyroicpu__tensorstoposelandmarksandsegmentation__"
-                                   "ThresholdingCalculator.threshold": MIN_PRESENCE})
-            hands = solution_base.SolutionBase(graph_config=_HAND_GRAPH, side_inputs={"model_complexity": 1},
-                                               calculator_params={
-                                                   "handlandmarkcpu__ThresholdingCalculator.threshold":
-                                                   float(min_hand_confidence)})
-            blank = np.zeros((64, 64, 3), np.uint8)  # nobody: opens the graphs' models now
-            detect.process(blank)
-            landmark.process({"image": blank, "roi": self._normalized(_Roi(32, 32, 64, 0), blank.shape)})
-            hands.process({"image": blank, "roi": self._normalized(_Roi(32, 32, 64, 0), blank.shape)})
-        self._models = (detect, landmark, hands)
+            # two of each graph, one per lane (`_on_two_lanes`)
+            self._models = {name: tuple(solution_base.SolutionBase(**config) for _ in range(2))
+                            for name, config in configs.items()}
+            for name, lanes in self._models.items():
+                for model in lanes:
+                    model.process(blank if name == "detect" else region)
+        self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=2, thread_name_prefix="mediapipe")
         self.static_image_mode = bool(static_image_mode)
         self.max_people = max_people
         self.redetect_every = int(redetect_every)
@@ -606,24 +613,34 @@ class MediaPipeDetector:
         return self._rect(x_center=roi.cx / width, y_center=roi.cy / height, width=roi.size / width,
                           height=roi.size / height, rotation=roi.rotation)
 
-    def _detections(self, rgb: np.ndarray, window) -> list[tuple[float, np.ndarray]]:
+    def _on_two_lanes(self, work, items: Sequence) -> list:
+        """`[work(item, lane) for item in items]`, with the items split between the two lanes' graphs
+        run concurrently (even-numbered items on lane 0, odd ones on lane 1, each lane in order)."""
+        if len(items) < 2:
+            return [work(item, 0) for item in items]
+        halves = list(self._pool.map(lambda lane: [work(item, lane) for item in items[lane::2]], (0, 1)))
+        results = [None] * len(items)
+        results[0::2], results[1::2] = halves
+        return results
+
+    def _detections(self, rgb: np.ndarray, window, lane: int = 0) -> list[tuple[float, np.ndarray]]:
         """BlazePose detections in one window: (score, (2, 2) hip centre and body-circle top, pixels)."""
         x0, y0, x1, y1 = window
         crop = rgb if (x0, y0, x1, y1) == (0, 0, rgb.shape[1], rgb.shape[0]) else \
             np.ascontiguousarray(rgb[y0:y1, x0:x1])
         found = []
-        for detection in self._models[0].process(crop).detections or ():
+        for detection in self._models["detect"][lane].process(crop).detections or ():
             points = detection.location_data.relative_keypoints
             top = np.array([(x0 + points[i].x * (x1 - x0), y0 + points[i].y * (y1 - y0)) for i in (0, 1)])
             found.append((float(detection.score[0]), top))
         return found
 
-    def _landmarks(self, rgb: np.ndarray, roi: _Roi, score: float) -> _Person | None:
+    def _landmarks(self, rgb: np.ndarray, roi: _Roi, score: float, lane: int = 0) -> _Person | None:
         """The pose landmark model on one region of the full image (MediaPipe crops and rotates it to
         256 x 256 and projects the landmarks back to the image), or None (nobody there)."""
         if not roi.size > 1.0:
             return None
-        result = self._models[1].process({"image": rgb, "roi": self._normalized(roi, rgb.shape)})
+        result = self._models["landmark"][lane].process({"image": rgb, "roi": self._normalized(roi, rgb.shape)})
         if result.landmarks is None or result.world_landmarks is None or result.auxiliary_landmarks is None:
             return None
         height, width = rgb.shape[:2]
@@ -640,7 +657,8 @@ class MediaPipeDetector:
         through the landmark model twice (from the detection's region, then from its landmarks')."""
         found = list(found)
         known = len(found)
-        candidates = [d for window in search_windows(*rgb.shape[:2]) for d in self._detections(rgb, window)]
+        candidates = [d for found_in in self._on_two_lanes(lambda window, lane: self._detections(rgb, window, lane),
+                                                            search_windows(*rgb.shape[:2])) for d in found_in]
         for score, top in sorted(candidates, key=lambda d: -d[0]):
             if _explained(top, found):
                 continue
@@ -658,8 +676,9 @@ class MediaPipeDetector:
         if self._track_shape != rgb.shape:
             self._tracks = []
         people, lost = [], False
-        for previous in self._tracks:
-            person = self._landmarks(rgb, previous.roi(), previous.score)
+        followed = self._on_two_lanes(lambda previous, lane: self._landmarks(rgb, previous.roi(), previous.score, lane),
+                                      self._tracks)
+        for previous, person in zip(self._tracks, followed):
             if person is None or any(_same_person(person, p) for p in people) or _phantom(person, people):
                 lost = lost or person is None
                 continue
@@ -678,20 +697,17 @@ class MediaPipeDetector:
         whose pose wrist is not confident is skipped): (21, 2) pixel landmarks, (21, 3) world
         landmarks and the handedness label per hand found."""
         height, width = rgb.shape[:2]
-        hands = []
-        for side in (0, 1):
-            if not confidence[POSE_WRISTS[side]]:
-                continue
-            roi = hand_roi_from_pose(person.pose, side)
-            if roi is None:
-                continue
-            result = self._models[2].process({"image": rgb, "roi": self._normalized(roi, rgb.shape)})
+        rois = [hand_roi_from_pose(person.pose, side) for side in (0, 1) if confidence[POSE_WRISTS[side]]]
+
+        def hand(roi: _Roi, lane: int):
+            result = self._models["hand"][lane].process({"image": rgb, "roi": self._normalized(roi, rgb.shape)})
             if result.landmarks is None or result.world_landmarks is None or result.handedness is None:
-                continue
+                return None
             pixels = np.array([(p.x * width, p.y * height) for p in result.landmarks.landmark])
             metres = np.array([(p.x, p.y, p.z) for p in result.world_landmarks.landmark])
-            hands.append((pixels, metres, result.handedness.classification[0].label))
-        return hands
+            return pixels, metres, result.handedness.classification[0].label
+
+        return [h for h in self._on_two_lanes(hand, [roi for roi in rois if roi is not None]) if h is not None]
 
     def _detection(self, rgb: np.ndarray, person: _Person) -> Detection | None:
         """The person as a `Detection`, or None (too few confident landmarks: counted as rejected)."""
@@ -750,9 +766,11 @@ class MediaPipeDetector:
     def close(self) -> None:
         """Frees MediaPipe's graphs (again: nothing); the detector cannot be called afterwards."""
         if self._models is not None:
+            self._pool.shutdown()
             with _quiet_native_stderr():
-                for model in self._models:
-                    model.close()
+                for lanes in self._models.values():
+                    for model in lanes:
+                        model.close()
             self._models = None
             self._tracks = []
 
