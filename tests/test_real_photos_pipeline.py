@@ -155,3 +155,65 @@ def test_a_photo_with_nobody_is_an_empty_frame_and_said_so(tmp_path, capsys, emb
     summary = json.loads((out / "summary.json").read_text())
     assert summary["frames"][0]["people"] == [] and summary["frames"][0]["problem"] is None
     assert summary["tracks"] == [] and any("nobody was found" in n for n in summary["notes"])
+
+
+@pytest.fixture(scope="module")
+def clip_runs(tmp_path_factory, embedded_model_path):
+    """A 12-frame video of the astronaut (640 x 480, shifted 2 px a frame), fitted three times:
+    as a user runs it (each frame warm-started from the person's previous fit) in chunks of 4 and
+    of 8, and with the detector's `follows` ids removed (the batched fit from copy-and-paste)."""
+    import dataclasses
+
+    from skimage import data
+
+    import fmocap_jax.pipeline.mediapipe_detector as mpd
+
+    folder = tmp_path_factory.mktemp("clip")
+    portrait = cv2.resize(cv2.cvtColor(data.astronaut(), cv2.COLOR_RGB2BGR), (480, 480), interpolation=cv2.INTER_AREA)
+    canvas = np.full((480, 640, 3), 114, np.uint8)
+    canvas[:, 80:560] = portrait
+    video = folder / "clip.mp4"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (640, 480))
+    for i in range(12):
+        writer.write(cv2.warpAffine(canvas, np.float32([[1, 0, 2 * i - 12], [0, 1, 0]]), (640, 480),
+                                    borderValue=(114, 114, 114)))
+    writer.release()
+    model = load_smplx(embedded_model_path)
+    runs = {}
+    for name, chunk in (("warm4", 4), ("warm8", 8)):
+        runs[name] = folder / name
+        run_pipeline(video, runs[name], RunOptions(mode="optimize", chunk=chunk, progress=False), model=model)
+    follow = mpd.MediaPipeDetector.__call__
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(mpd.MediaPipeDetector, "__call__",
+                      lambda self, image: [dataclasses.replace(d, follows=None) for d in follow(self, image)])
+        runs["cold"] = folder / "cold"
+        run_pipeline(video, runs["cold"], RunOptions(mode="optimize", chunk=8, progress=False), model=model)
+    return runs
+
+
+def _clip_poses(out):
+    """(frames, 21, 3) body pose of the clip's one person, and the summary's people."""
+    from fmocap_jax.pipeline.records import read_frame_record, record_path
+
+    summary = json.loads((out / "summary.json").read_text())
+    assert [len(f["people"]) for f in summary["frames"]] == [1] * 12
+    poses = [read_frame_record(record_path(out, f["index"])).arrays["body_pose"][0] for f in summary["frames"]]
+    return np.asarray(poses).reshape(12, -1, 3), [f["people"][0] for f in summary["frames"]]
+
+
+def test_video_fits_warm_start_from_the_previous_frame(clip_runs):
+    """Each frame after the first starts from the person's previous fit (`warm_start` in
+    summary.json), whatever the chunking (frame by frame: chunks of 4 and 8 give the same fits),
+    and the pose moves less from frame to frame than when every frame starts afresh (measured on
+    32 frames: 0.067 against 0.115 rad mean change)."""
+    warm, people = _clip_poses(clip_runs["warm8"])
+    assert [p["warm_start"] for p in people] == [False] + [True] * 11
+    for person in people:
+        assert person["reproj_px"] < 0.05 * person["bbox"][3], person
+    warm4, _ = _clip_poses(clip_runs["warm4"])
+    np.testing.assert_allclose(warm4, warm, atol=1e-3)  # float32: the modules' batches differ (7e-5 measured)
+    cold, cold_people = _clip_poses(clip_runs["cold"])
+    assert not any(p["warm_start"] for p in cold_people)
+    change = lambda poses: float(np.abs(np.diff(poses, axis=0)).mean())  # noqa: E731
+    assert change(warm) < 0.8 * change(cold), (change(warm), change(cold))

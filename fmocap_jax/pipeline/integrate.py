@@ -130,6 +130,9 @@ def integrate_people(
     predictions: Sequence[PersonPrediction],
     observations: Sequence[KeypointObservation] | None,
     config: FitConfig | None = None,
+    *,
+    starts: Sequence[WholeBody | None] | None = None,
+    batch_quantum: int = FIT_BATCH,
 ) -> list[IntegrationResult]:
     """Integrate a chunk's people.
 
@@ -141,18 +144,35 @@ def integrate_people(
         only, no reprojection error).
       config: the fit's configuration (its keypoint set must be the observations'); required for
         "optimize".
+      starts: per person, a whole body (numpy; its camera in this person's crop) to start the
+        optimisation from instead of copy-and-paste without Γ (a warm start: the person's fit in the
+        previous frame), or None for that default start. The prior is copy-and-paste with Γ either way.
+      batch_quantum: people are padded to `batch_bucket(n, batch_quantum)` (the fit frame by frame
+        passes 1: one or two people a frame).
     Returns:
       One `IntegrationResult` per person, in order.
     """
     if not predictions:
         return []
     with jax.enable_x64(False):
-        return _integrate(model, mode, predictions, observations, config)
+        return _integrate(model, mode, predictions, observations, config, starts, batch_quantum)
 
 
-def _integrate(model, mode, predictions, observations, config) -> list[IntegrationResult]:
+def _with_starts(init: WholeBody, starts: Sequence[WholeBody | None]) -> WholeBody:
+    """The batch `init` with row i replaced by `starts[i]` where that is not None."""
+    rows = [i for i, start in enumerate(starts) if start is not None]
+    if not rows:
+        return init
+    init = jax.tree.map(lambda x: np.array(x), init)
+    for i in rows:
+        for leaf, value in zip(jax.tree.leaves(init), jax.tree.leaves(starts[i])):
+            leaf[i] = value
+    return init
+
+
+def _integrate(model, mode, predictions, observations, config, starts, batch_quantum) -> list[IntegrationResult]:
     n = len(predictions)
-    size = batch_bucket(n, FIT_BATCH)
+    size = batch_bucket(n, batch_quantum)
     batch = _stack([(p.body, p.left_hand, p.right_hand, p.hands_present) for p in predictions], size)
     prior = _copy_paste_batch(model, *batch)
     if mode == "copy-paste":
@@ -163,6 +183,8 @@ def _integrate(model, mode, predictions, observations, config) -> list[Integrati
         if observations is None or config is None:
             raise ValueError("the optimisation needs keypoints and a FitConfig")
         init = _copy_paste_init_batch(model, *batch)
+        if starts is not None:
+            init = _with_starts(init, starts)
         result = fit_whole_body_frames(model, config, prior, init, _stack(observations, size))
         final, reproj, init_reproj = result.whole_body, result.reproj_px_final, result.reproj_px_init
     else:

@@ -85,8 +85,9 @@ constant speed, and an exponential average of the visibilities, so landmarks nea
 followed person is lost (presence below `MIN_PRESENCE`) and while nobody is followed; it skips
 the people followed. Measured on bus.jpg shifted 3 px per frame (10 frames): 2 people in every
 frame, each person's median keypoint shift within 2 px of 3 px per frame, frame-to-frame body box
-width changes under 9%; a followed frame costs ~0.25 s CPU per person (landmarks + Hands), the
-search frame ~1 s. Static search on every frame instead was jumpier (zidane: box widths 208-476 px
+width changes under 9%. Per frame (the astronaut, 640 x 480, 2 cores): the pose landmark model
+~38 ms a person, the hand landmark model ~15 ms a hand, the search ~0.3 s; 84 ms a frame on
+average with `redetect_every` 30. Static search on every frame instead was jumpier (zidane: box widths 208-476 px
 for the same man versus 435-495 followed).
 
 Quiet: mediapipe 0.10.14's native code logs through absl before `absl::InitializeLog()`, which goes
@@ -546,7 +547,9 @@ class MediaPipeDetector:
         (`DEFAULT_DETECTION_CONFIDENCE`).
       max_people: at most this many people per image (the most confident detections), or None.
       redetect_every: in video mode, the full search reruns every this many frames (and whenever a
-        followed person is lost, or nobody is followed).
+        followed person is lost, or nobody is followed); 30 (a person who walks into a 30 fps
+        video is found within a second): at 15 the search cost 93-100 ms a frame against 84 at 30
+        (one person, 640 x 480, the search ~0.3 s).
       min_hand_confidence: the hand landmark model's presence threshold, 0..1.
     Attributes:
       hands_dropped: hands found in people's regions but given to nobody (`assign_hands`), so far.
@@ -558,7 +561,7 @@ class MediaPipeDetector:
 
     def __init__(self, *, static_image_mode: bool = True,
                  min_detection_confidence: float = DEFAULT_DETECTION_CONFIDENCE,
-                 max_people: int | None = None, redetect_every: int = 15, min_hand_confidence: float = 0.5):
+                 max_people: int | None = None, redetect_every: int = 30, min_hand_confidence: float = 0.5):
         if max_people is not None and max_people < 1:
             raise ValueError(f"max_people must be at least 1 or None, got {max_people}")
         if redetect_every < 1:

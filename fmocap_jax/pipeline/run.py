@@ -38,8 +38,10 @@ from ..body.body_model import SmplxModel, SmplxParams, load_smplx
 from ..errors import FmocapError
 from ..integration.keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
 from ..integration.optimize import FitConfig
+from .ahead import DetectedChunk, detected_chunks
 from .detection import Detection
-from .integrate import fit_weights, integrate_people, observation_of, robust_schedule
+from ..geometry.camera import body_camera_for_crop
+from .integrate import IntegrationResult, fit_weights, integrate_people, observation_of, robust_schedule
 from .modules import NetworkRegressors, PersonPrediction
 from .progress import InterruptGuard, RunProgress
 from .records import PARAM_FIELDS, FrameRecord, ModuleOutputs, read_frame_record, record_path, write_frame_record
@@ -163,10 +165,14 @@ class RunReport:
     """Wall time of the stages after the frames: `export` (tracks, BVH, meshes, pickles) and
     `render` (when asked)."""
     frames_per_second: float
-    """Frames processed by this run / the wall time of its per-frame stages (compiling included)."""
+    """Frames processed by this run / the wall time of its per-frame stages (compiling included;
+    decoding and detection overlap the rest, `ahead.py`)."""
     steady_frames_per_second: float
-    """The same after the first chunk (which compiles the programs); equal to `frames_per_second`
-    when there was only one chunk."""
+    """An estimate of the same without the first chunk (which compiles the programs): the later
+    frames over the longest of their wall time and either side's busy time (the detection thread
+    works ahead while the first chunk compiles, so wall time alone would flatter); equal to
+    `frames_per_second` when there was only one chunk. A warm process's `frames_per_second` is
+    the measured figure (`experiments/bench_real.py`)."""
     written: list[Path]
     notes: list[str]
     problems: list[str] = dataclasses.field(default_factory=list)
@@ -363,37 +369,32 @@ def run_pipeline(
 
     seconds = dict.fromkeys(STAGES, 0.0)
     write_times = _read_write_times(out) if options.resume else {}
-    processed, first_chunk = 0, (0, 0.0)
+    processed, first_chunk, run_s = 0, (0, 0.0), 0.0
+    later_s = dict.fromkeys(STAGES, 0.0)  # the stages' seconds after the first chunk
     k = (keypoint_set or OPENPOSE_BODY25_HANDS).num_keypoints
-    state = {"people": 0, "poor_fits": 0}  # over this run's frames: people fitted, poor fits warned about
+    # over this run's frames: people fitted, poor fits warned about, the last frame's fits of followed people
+    state = {"people": 0, "poor_fits": 0, "fits": {}}
     with InterruptGuard() as guard:
         progress = RunProgress(options.progress, check=guard.check)
         try:
             try:
                 progress.begin("frames", source.num_frames, "frames", first_step="first chunk", start=start,
                                detail=(f"resumed at frame {start}; " if start else "") + f"chunks of {options.chunk}")
-                frames_iter = source.frames(start)
-                while True:
-                    t0 = time.perf_counter()
-                    chunk: list[Frame] = []
-                    for frame in frames_iter:
-                        chunk.append(frame)
-                        if len(chunk) == options.chunk:
-                            break
-                    decode_s = time.perf_counter() - t0
-                    seconds["decode"] += decode_s
-                    if not chunk:
-                        break
-                    write_times.update(_process_chunk(chunk, out, model, mode, config, regressors, detect, options,
-                                                      k, seconds, decode_s, state, progress))
+                started = time.perf_counter()
+                for detected in detected_chunks(source.frames(start), detect, options.chunk, options.max_people):
+                    seconds["decode"] += detected.decode_s
+                    seconds["detect"] += detected.detect_s
+                    write_times.update(_process_chunk(detected, out, model, mode, config, regressors, k, seconds,
+                                                      state, progress))
                     atomic_write_json(out / "frames" / WRITE_TIMES,
                                       {str(i): round(v, 6) for i, v in sorted(write_times.items())})
                     if not processed:
-                        first_chunk = (len(chunk), sum(seconds.values()))
-                    processed += len(chunk)
+                        first_chunk = (len(detected.frames), time.perf_counter() - started)
+                        later_s = {stage: -s for stage, s in seconds.items()}
+                    processed += len(detected.frames)
                     progress.advance(start + processed)
-                    if len(chunk) < options.chunk:
-                        break
+                run_s = time.perf_counter() - started
+                later_s = {stage: s + later_s[stage] for stage, s in seconds.items()}
                 progress.end()
             finally:
                 close_detector()
@@ -420,9 +421,10 @@ def run_pipeline(
                                    modules=sources, detector_counts=detector_counts)
         finally:
             progress.close()
-    per_frame_time = sum(seconds.values())
-    rate = processed / per_frame_time if per_frame_time > 0 else 0.0
-    later_frames, later_time = processed - first_chunk[0], per_frame_time - first_chunk[1]
+    rate = processed / run_s if run_s > 0 else 0.0
+    later_frames = processed - first_chunk[0]
+    later_time = max(run_s - first_chunk[1], *(sum(later_s[stage] for stage in side) for side in
+                                               (("decode", "detect"), ("regress", "integrate", "write"))))
     return RunReport(out_dir=out, num_frames=start + processed, frames_resumed=start, seconds=seconds,
                      output_seconds=outputs.seconds, frames_per_second=rate,
                      steady_frames_per_second=later_frames / later_time if later_frames and later_time > 0 else rate,
@@ -434,32 +436,56 @@ def poor_fit(reproj_px: float | None, body_box) -> bool:
     return reproj_px is not None and reproj_px > POOR_FIT_SHARE * max(float(body_box[3]), 1.0)
 
 
-def _process_chunk(chunk, out, model, mode, config, regressors, detect, options, k, seconds,
-                   decode_s, state, progress) -> dict[int, float]:
-    """Detect, regress, integrate and write one chunk of frames; adds each stage's time to
-    `seconds`, and to `state` the people fitted and the poor fits (the first one warned about);
-    returns each frame's record-writing seconds by frame index."""
-    t0 = time.perf_counter()
-    detections: list[list[Detection]] = []
-    problems: list[str | None] = []
-    for frame in chunk:
-        problem, dets = frame.problem, []
-        if frame.image is not None:
-            try:
-                found = detect(frame)
-            except FmocapError as err:  # e.g. a corrupt keypoint file: this frame is skipped, the run goes on
-                found, problem = [], f"skipped: {err}"
-            if found is None:
-                problem = "no keypoint file matches this frame"
-            else:
-                dets = list(found)[: options.max_people] if options.max_people else list(found)
+def _fit_frame_by_frame(model, people, observations, config, num_frames: int,
+                        fits: dict) -> tuple[list[IntegrationResult], list[bool]]:
+    """The optimisation one frame after another (each frame's people in one batch), each person the
+    detector follows (`Detection.follows`) started from its own fit in the frame before, its camera
+    moved into this frame's crop (`body_camera_for_crop`); others, and a person whose previous fit
+    was poor (`poor_fit`), start from copy-and-paste as in the batched fit.
+
+    Args:
+      people: the chunk's `(frame in chunk, detection, prediction)`; observations: theirs.
+      num_frames: the chunk's frames (a frame without people ends every warm start).
+      fits: follows id -> `(WholeBody, CropInfo)` of the frame before this chunk's first; updated
+        in place to this chunk's last frame's.
+    Returns:
+      The results in `people`'s order, and per person whether it was warm-started.
+    """
+    results: list[IntegrationResult | None] = [None] * len(people)
+    warm = [False] * len(people)
+    for f in range(num_frames):
+        rows = [i for i, (g, _, _) in enumerate(people) if g == f]
+        starts = []
+        for i in rows:
+            _, det, pred = people[i]
+            before = fits.get(det.follows) if det.follows is not None else None
+            if before is not None:
+                whole_body, crop = before
+                camera = np.asarray(body_camera_for_crop(whole_body.camera, crop, pred.body_crop), np.float32)
+                before = whole_body._replace(camera=camera)
+                warm[i] = True
+            starts.append(before)
+        fitted = integrate_people(model, "optimize", [people[i][2] for i in rows], [observations[i] for i in rows],
+                                  config, starts=starts, batch_quantum=1) if rows else []
+        fits.clear()
+        for i, result in zip(rows, fitted):
+            results[i] = result
+            _, det, pred = people[i]
+            if det.follows is not None and not poor_fit(result.reproj_px, det.body_box):
+                fits[det.follows] = (result.whole_body, pred.body_crop)
+    return results, warm
+
+
+def _process_chunk(detected: DetectedChunk, out, model, mode, config, regressors, k, seconds, state,
+                   progress) -> dict[int, float]:
+    """Regress, integrate and write one detected chunk; adds each stage's time to `seconds`, and to
+    `state` the people fitted and the poor fits (the first one warned about); returns each frame's
+    record-writing seconds by frame index."""
+    chunk, detections, problems = detected.frames, detected.detections, detected.problems
+    for frame, problem in zip(chunk, problems):
         if problem is not None:
             warnings.warn(f"frame {frame.index} ({frame.name}): {problem}", stacklevel=2)
-        detections.append(dets)
-        problems.append(problem)
     t1 = time.perf_counter()
-    seconds["detect"] += t1 - t0
-
     predicted = regressors.predict(list(zip(chunk, detections)))
     t2 = time.perf_counter()
     seconds["regress"] += t2 - t1
@@ -469,20 +495,26 @@ def _process_chunk(chunk, out, model, mode, config, regressors, detect, options,
     observations = None
     if config is not None:
         observations = [observation_of(det.keypoints, pred) for _, det, pred in people]
-    results = integrate_people(model, mode, [p for _, _, p in people], observations, config)
+    warm = [False] * len(people)
+    if mode == "optimize" and any(det.follows is not None for _, det, _ in people):
+        results, warm = _fit_frame_by_frame(model, people, observations, config, len(chunk), state["fits"])
+    else:
+        results = integrate_people(model, mode, [p for _, _, p in people], observations, config)
+        state["fits"].clear()
     t3 = time.perf_counter()
     seconds["integrate"] += t3 - t2
 
     per_frame = {f: [] for f in range(len(chunk))}
-    for (f, det, pred), result in zip(people, results):
-        per_frame[f].append((det, pred, result))
-    chunk_seconds = {"decode": decode_s, "detect": t1 - t0, "regress": t2 - t1, "integrate": t3 - t2}
+    for (f, det, pred), result, warm_start in zip(people, results, warm):
+        per_frame[f].append((det, pred, result, warm_start))
+    chunk_seconds = {"decode": detected.decode_s, "detect": detected.detect_s, "regress": t2 - t1,
+                     "integrate": t3 - t2}
     timings = {stage: round(s / len(chunk), 5) for stage, s in chunk_seconds.items()}  # the chunk's share per frame
     write_times = {}
     for f, frame in enumerate(chunk):
         entries, meta_people = [], []
         skipped = len(detections[f]) - len(per_frame[f])
-        for det, pred, result in per_frame[f]:
+        for det, pred, result, warm_start in per_frame[f]:
             wb = result.whole_body
             hand_boxes = np.array([b if b is not None else np.full(4, np.nan) for b in pred.hand_boxes])
             entry = {"keypoints": det.keypoints if config is not None else np.zeros((k, 3)), "body_box": det.body_box,
@@ -509,6 +541,7 @@ def _process_chunk(chunk, out, model, mode, config, regressors, detect, options,
                 "modules": [*pred.modules, "copy_and_paste" if mode == "copy-paste" else "optimization"],
                 "reproj_px": None if result.reproj_px is None else round(result.reproj_px, 4),
                 "reproj_px_init": None if result.reproj_px_init is None else round(result.reproj_px_init, 4),
+                "warm_start": warm_start,
             })
         meta = {"index": frame.index, "name": frame.name,
                 "image_size": None if frame.image is None else list(frame.image.shape[:2]),
