@@ -3,7 +3,8 @@ by stage, on clips made from real photos, with MediaPipe alone timed in the same
 
 Command:   .venv/bin/python experiments/bench_real.py [--frames 32] [--chunk 8]
 Hardware:  the project's 2-core x86-64 CPU machine (no GPU).
-Runtime:   about 3-5 minutes on an idle machine (four pipeline runs, each compiling its programs once).
+Runtime:   about 4-6 minutes on an idle machine (eight pipeline runs: each mode twice per clip, the
+           first compiling its programs).
 
 Input: two 640 x 480 clips of `--frames` frames, each a real photo shifted 2 px a frame to the right
 (so the detector and the tracker work on a moving image): one person (scikit-image's `astronaut`,
@@ -13,11 +14,14 @@ a temporary folder, and that clip is skipped when the registry cannot be reached
 (`mp4v`), so decoding is measured too.
 
 Method: per clip, `fmocap run` as a user without weights runs it (`run_pipeline`, the MediaPipe
-detector in video mode, no exports, no render) in copy-paste and in optimize mode; frames/s is the
-run's `steady_frames_per_second` (its per-frame stages after the first chunk, which compiles) and
-the table gives each stage's milliseconds per frame over those frames (`timings_s` in
-`summary.json`). The reference: the same MediaPipe detector alone over the same decoded frames
-(`MediaPipeDetector` in video mode, the same threshold), after one warm-up pass. Goal (the
+detector in video mode, no exports, no render) in copy-paste and in optimize mode, each twice in
+one process: the first run compiles, the second is timed. frames/s is the second run's
+`frames_per_second` (its frames over the wall time of its per-frame loop: decoding and detection
+run one chunk ahead in a thread, `pipeline/ahead.py`, so the stages overlap and their sum is not
+the time) and the table gives each stage's milliseconds per frame (`RunReport.seconds`; detect
+and decode in the detection thread, the rest in the main thread). The reference: the same
+MediaPipe detector alone over the same decoded frames (`MediaPipeDetector` in video mode, the
+threshold the runs use), after one warm-up pass. Goal (the
 issue): >= 10 frames/s end to end for one person in copy-paste and >= 5 in the optimisation, i.e.
 our stages after detection cost no more than detection itself. `reproj_rel_max`: the largest
 per-person final reprojection error over its body box height, over both clips and modes.
@@ -44,7 +48,7 @@ import numpy as np
 
 from fmocap_jax.body.body_model import load_smplx
 from fmocap_jax.pipeline.mediapipe_detector import MediaPipeDetector
-from fmocap_jax.pipeline.run import RunOptions, run_pipeline
+from fmocap_jax.pipeline.run import DEFAULT_DETECTION_CONFIDENCE, RunOptions, run_pipeline
 from fmocap_jax.pipeline.sources import open_source
 
 SIZE = (480, 640)  # rows, columns
@@ -95,16 +99,16 @@ def _mediapipe_alone(video: Path, confidence: float) -> float:
         return len(frames) / (time.perf_counter() - start)
 
 
-def _run(video: Path, out: Path, mode: str, chunk: int, model) -> dict:
-    options = RunOptions(mode=mode, detector="mediapipe", chunk=chunk, progress=False)
-    report = run_pipeline(video, out, options, model=model)
-    summary = json.loads((out / "summary.json").read_text())
-    later = summary["frames"][chunk:] or summary["frames"]
-    stages = {k: 1000 * float(np.mean([f["timings_s"][k] or 0.0 for f in later]))
-              for k in ("decode", "detect", "regress", "integrate", "write")}
+def _run(video: Path, out: Path, mode: str, chunk: int, confidence: float, model) -> dict:
+    options = RunOptions(mode=mode, detector="mediapipe", chunk=chunk, progress=False,
+                         detection_confidence=confidence)
+    run_pipeline(video, out / "compile", options, model=model)
+    report = run_pipeline(video, out / "timed", options, model=model)
+    summary = json.loads((out / "timed" / "summary.json").read_text())
+    stages = {k: 1000 * v / report.num_frames for k, v in report.seconds.items()}
     rel = [p["reproj_px"] / p["bbox"][3] for f in summary["frames"] for p in f["people"] if p["reproj_px"] is not None]
     people = max((len(f["people"]) for f in summary["frames"]), default=0)
-    return {"fps": report.steady_frames_per_second, "ms": stages, "reproj_rel_max": max(rel, default=float("nan")),
+    return {"fps": report.frames_per_second, "ms": stages, "reproj_rel_max": max(rel, default=float("nan")),
             "people": people}
 
 
@@ -112,7 +116,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--frames", type=int, default=32)
     parser.add_argument("--chunk", type=int, default=8)
-    parser.add_argument("--confidence", type=float, default=0.5)
+    parser.add_argument("--confidence", type=float, default=DEFAULT_DETECTION_CONFIDENCE)
     args = parser.parse_args()
     from skimage import data
 
@@ -127,7 +131,7 @@ def main() -> None:
         for n, (name, photo) in enumerate(photos.items()):
             video = _write_clip(tmp / f"clip{n}.mp4", _fit_into(photo), args.frames)
             alone = _mediapipe_alone(video, args.confidence)
-            runs = {mode: _run(video, tmp / f"run{n}_{mode}", mode, args.chunk, model)
+            runs = {mode: _run(video, tmp / f"run{n}_{mode}", mode, args.chunk, args.confidence, model)
                     for mode in ("copy-paste", "optimize")}
             results[name] = (alone, runs)
             print(f"\n{name}: {args.frames} frames {SIZE[1]}x{SIZE[0]}, MediaPipe alone {alone:.1f} frames/s")

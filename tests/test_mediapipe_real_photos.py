@@ -253,3 +253,23 @@ def test_two_lanes_give_the_one_lane_results(ultralytics_photos, found, monkeypa
                 assert (a is None) == (b is None)
                 if a is not None:
                     np.testing.assert_array_equal(a, b)
+
+
+def test_no_phantoms_join_a_followed_video(ultralytics_photos, tmp_path):
+    """zidane.jpg scaled to 640 x 360 on a 640 x 480 canvas, shifted 2 px a frame, through an MP4
+    (32 frames): the two men in every frame. A re-search at the detector's 0.3 had added a face in
+    the crowd with a body drawn across both men, and a "person" between them (scores 0.30-0.34),
+    then followed them to the end (`NEW_PERSON_CONFIDENCE`)."""
+    from fmocap_jax.pipeline.sources import open_source
+
+    small = cv2.resize(ultralytics_photos["zidane"], (640, 360), interpolation=cv2.INTER_AREA)
+    canvas = np.full((480, 640, 3), 114, np.uint8)
+    canvas[60:420] = small
+    writer = cv2.VideoWriter(str(tmp_path / "clip.mp4"), cv2.VideoWriter_fourcc(*"mp4v"), 30.0, (640, 480))
+    for i in range(32):
+        writer.write(cv2.warpAffine(canvas, np.float32([[1, 0, 2 * i - 32], [0, 1, 0]]), (640, 480),
+                                    borderValue=(114, 114, 114)))
+    writer.release()
+    with mpd.MediaPipeDetector(static_image_mode=False) as video:
+        counts = [len(video(frame.image)) for frame in open_source(tmp_path / "clip.mp4").frames()]
+    assert counts == [2] * 32, counts

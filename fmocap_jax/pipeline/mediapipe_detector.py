@@ -159,6 +159,11 @@ side of the bounding box of the hand's landmarks); farther hands are dropped."""
 DEFAULT_DETECTION_CONFIDENCE = 0.3
 """Default score a BlazePose person detection needs (module docstring: zidane's man on the right
 scores 0.38 on the whole image)."""
+NEW_PERSON_CONFIDENCE = 0.5
+"""Video mode: the score a detection needs to add a person while others are followed (MediaPipe's
+own default threshold; the detector's lower one applies while nobody is followed). At 0.3, zidane.jpg
+scaled to 640 x 360 gained two phantoms in a re-search (scores 0.30 and 0.34: a face in the crowd
+with a "body" drawn across both men, and one between them) that were then followed for good."""
 MIN_VISIBILITY = 0.5
 """Pose landmarks less visible than this get confidence 0 in the keypoints."""
 IMAGE_MARGIN = 0.02
@@ -654,16 +659,17 @@ class MediaPipeDetector:
             return None
         return _Person(score, pose, world, aux)
 
-    def _search(self, rgb: np.ndarray, found: Sequence[_Person] = ()) -> list[_Person]:
+    def _search(self, rgb: np.ndarray, found: Sequence[_Person] = (), min_score: float = 0.0) -> list[_Person]:
         """Everyone in the image besides `found`: the detector on every `search_windows` window, the
-        detections tried most confident first, each not explained by a person found already run
-        through the landmark model twice (from the detection's region, then from its landmarks')."""
+        detections scoring at least `min_score` tried most confident first, each not explained by a
+        person found already run through the landmark model twice (from the detection's region,
+        then from its landmarks')."""
         found = list(found)
         known = len(found)
         candidates = [d for found_in in self._on_two_lanes(lambda window, lane: self._detections(rgb, window, lane),
                                                             search_windows(*rgb.shape[:2])) for d in found_in]
         for score, top in sorted(candidates, key=lambda d: -d[0]):
-            if _explained(top, found):
+            if score < min_score or _explained(top, found):
                 continue
             person = self._landmarks(rgb, roi_from_points(top[0], top[1]), score)
             if person is None or any(_same_person(person, p) for p in found):
@@ -675,7 +681,8 @@ class MediaPipeDetector:
 
     def _follow(self, rgb: np.ndarray) -> list[_Person]:
         """Video mode: each followed person's landmarks from the region of its previous ones; the
-        search for the others every `redetect_every` frames, when someone is lost, or nobody followed."""
+        search for the others every `redetect_every` frames, when someone is lost, or nobody followed
+        (while someone is followed, a new person needs `NEW_PERSON_CONFIDENCE`)."""
         if self._track_shape != rgb.shape:
             self._tracks = []
         people, lost = [], False
@@ -689,7 +696,7 @@ class MediaPipeDetector:
             people.append(person)
         self._since_search += 1
         if lost or not people or self._since_search >= self.redetect_every:
-            for person in self._search(rgb, people):
+            for person in self._search(rgb, people, NEW_PERSON_CONFIDENCE if people else 0.0):
                 person.follows, self._followed = self._followed, self._followed + 1
                 people.append(person)
             self._since_search = 0
