@@ -84,12 +84,18 @@ def test_zidane_two_people(found):
         _assert_facing_camera(person)
 
 
-def test_bus_the_two_men_in_front(found):
-    """The two whole men in front of the bus, each once. (The man walking out on the right, his face
-    cut by the edge, is not found: BlazePose's detector keys on the face; see the module docstring.)"""
+def test_bus_the_three_whole_men(found):
+    """The two whole men in front of the bus, each once, and the man walking out on the right, his
+    face cut by the edge (BlazePose's detector keys on faces, so he comes from an `edge_regions`
+    region): inside the image's right quarter, down to his shoes, a knee and an ankle seen."""
     image, people = found["bus"]
-    assert len(people) >= 2
+    assert len(people) == 3
     _assert_distinct(people)
+    walking = [p for p in people if p.body_box[0] > 0.75 * image.shape[1]]
+    assert len(walking) == 1, [p.body_box for p in people]
+    walking = walking[0]
+    assert walking.body_box[3] > 350 and walking.body_box[1] + walking.body_box[3] > 800  # down to the shoes
+    assert np.count_nonzero(walking.keypoints[[25, 27, 26, 28], 2]) >= 2  # knees and ankles
     noses = _noses(people)
     for expected in ([146, 447], [291, 451]):
         assert np.linalg.norm(noses - expected, axis=1).min() < 25, noses
@@ -195,10 +201,12 @@ def test_video_mode_follows_shifting_people_steadily(ultralytics_photos, found):
     person's keypoints moving with the image, the body box's width steady, and each keeping its
     `follows` id (the run's warm start of a fit from its previous frame relies on it)."""
     image = ultralytics_photos["bus"]
-    reference = found["bus"][1]
+    # the man cut by the right edge is split across both edges by the roll: the two in front
+    reference = [p for p in found["bus"][1] if p.body_box[0] + p.body_box[2] < image.shape[1] - 1]
+    assert len(reference) == 2
     with mpd.MediaPipeDetector(static_image_mode=False, redetect_every=15) as det:
         frames = [det(np.roll(image, 3 * i, axis=1)) for i in range(10)]
-    assert all(len(people) == len(reference) for people in frames), [len(p) for p in frames]
+    assert all(len(people) >= len(reference) for people in frames), [len(p) for p in frames]
     assert all(p.follows is None for p in reference)  # still images: nobody is followed
     for start in reference:
         widths, ids = [], []

@@ -29,20 +29,21 @@ the more confident detection, tried first, is kept).
 
 Figures (measured here; the old route is legacy `Pose` + `Hands` on the whole image):
 
-| photo | old route | this route | seconds per photo, 2 cores: wall at load ~2.3 (wall at load ~6.7); CPU |
+| photo | old route | this route | seconds per photo, 2 cores, wall (two lanes) |
 |---|---|---|---|
-| zidane.jpg 1280 x 720, two men | none at 0.5 | 2 (noses x 612, 991) | 1.1 (1.9); 1.1 |
-| bus.jpg 810 x 1080 | 1 | 2 (the two whole men in front) | 1.3 (1.9); 1.2 |
-| astronaut 512 x 512 | 1 | 1 | 0.15 (0.24); 0.15 |
-| grace_hopper 512 x 600 | 1 | 1 | 0.14 (0.3); 0.14 |
-| coffee, uniform grey | 0 | 0 | 0.06 (0.1); 0.06 |
+| zidane.jpg 1280 x 720, two men | none at 0.5 | 2 (noses x 612, 991) | 0.63 |
+| bus.jpg 810 x 1080 | 1 | 3 (the two whole men in front, the man cut by the right edge) | 0.71 |
+| astronaut 512 x 512 | 1 | 1 | 0.31 |
+| grace_hopper 512 x 600 | 1 | 1 | 0.32 |
+| coffee | 0 | 0 | 0.22 |
 
-Per call (CPU): detector ~0.05 s, landmark model ~0.07 s, hand landmark model ~0.05 s per hand
-(MediaPipe Hands on a person's region, palm detection included, took ~0.17 s).
-Not found: bus.jpg's third man (walking out on the right, his face cut by the image edge): the
-BlazePose detector keys on the face and scores him 0.28 in one window only, and the landmark model
-finds him (presence >= 0.5) only on some hand-placed regions, so nothing reliable reaches him; the
-person cut by the left edge is not found either. Where two people overlap (zidane.jpg's pointing
+Per call (CPU): detector ~0.03 s a window, landmark model ~0.04 s, hand landmark model ~0.015 s a
+hand (MediaPipe Hands on a person's region, palm detection included, took ~0.17 s).
+People cut through the face by an edge: the BlazePose detector keys on the face (it scores bus.jpg's
+man walking out on the right 0.28 in one window only), so a search (still images, or video while
+nobody is followed) also runs the landmark model on regions centred on the left and right edges
+(`edge_regions`); a person found there must span `EDGE_MIN_WIDTH` of the width. bus.jpg's fourth
+person, a sliver at the left edge, is not found. Where two people overlap (zidane.jpg's pointing
 arm) the landmark model may put one person's wrist on the other's arm.
 `min_detection_confidence` defaults to 0.3 (`DEFAULT_DETECTION_CONFIDENCE`): zidane's man on the
 right scores 0.38 on the whole image, 0.5-0.7 in windows.
@@ -378,6 +379,23 @@ def search_windows(height: int, width: int) -> list[tuple[int, int, int, int]]:
     return windows
 
 
+EDGE_REGIONS = ((0.45, 0.6), (0.6, 0.45), (0.45, 0.45), (0.6, 0.6))
+"""`edge_regions`: (centre height, side) as shares of the image height, for the regions centred on
+the left and right edges."""
+EDGE_MIN_WIDTH = 0.125
+"""A person found in an edge region needs its confident landmarks to span at least this share of
+the image width (grace_hopper.jpg's dark left margin gave a 25-pixel "person"; bus.jpg's man cut by
+the right edge spans 128 of 810)."""
+
+
+def edge_regions(height: int, width: int) -> list[_Roi]:
+    """Landmark-model regions centred on the left and right image edges (`EDGE_REGIONS`), for people
+    the edge cuts through the face: BlazePose's detector finds people by their faces, so it never
+    proposes them, but the landmark model finds them from a region around their body (bus.jpg's
+    man walking out on the right, from a region centred at 1.0 W, 0.6 H, of side 0.45 H)."""
+    return [_Roi(x, fy * height, fs * height, 0.0) for x in (0.0, float(width)) for fy, fs in EDGE_REGIONS]
+
+
 def pose_confidences(pose_px: np.ndarray, image_shape) -> np.ndarray:
     """(33,) confidence of pose landmarks `(x, y, ..., visibility)` (N, >= 3, pixels, visibility
     last): the visibility, or 0 below `MIN_VISIBILITY` or farther than `IMAGE_MARGIN` outside the
@@ -663,7 +681,7 @@ class MediaPipeDetector:
         """Everyone in the image besides `found`: the detector on every `search_windows` window, the
         detections scoring at least `min_score` tried most confident first, each not explained by a
         person found already run through the landmark model twice (from the detection's region,
-        then from its landmarks')."""
+        then from its landmarks'); then, with no `min_score`, the `edge_regions` (score 0)."""
         found = list(found)
         known = len(found)
         candidates = [d for found_in in self._on_two_lanes(lambda window, lane: self._detections(rgb, window, lane),
@@ -671,13 +689,26 @@ class MediaPipeDetector:
         for score, top in sorted(candidates, key=lambda d: -d[0]):
             if score < min_score or _explained(top, found):
                 continue
-            person = self._landmarks(rgb, roi_from_points(top[0], top[1]), score)
-            if person is None or any(_same_person(person, p) for p in found):
-                continue
-            person = self._landmarks(rgb, person.roi(), score) or person
-            if not any(_same_person(person, p) for p in found) and not _phantom(person, found):
-                found.append(person)
+            self._add_person(rgb, self._landmarks(rgb, roi_from_points(top[0], top[1]), score), found)
+        if min_score <= 0.0:  # people cut through the face by the edge (no detection score to pass a bar)
+            height, width = rgb.shape[:2]
+            at_edges = self._on_two_lanes(lambda roi, lane: self._landmarks(rgb, roi, 0.0, lane),
+                                          edge_regions(height, width))
+            for person in at_edges:
+                if person is not None:
+                    seen = person.pose[pose_confidences(person.pose, rgb.shape) > 0, 0]
+                    if seen.size and np.ptp(seen) >= EDGE_MIN_WIDTH * width:
+                        self._add_person(rgb, person, found)
         return found[known:]
+
+    def _add_person(self, rgb: np.ndarray, person: _Person | None, found: list[_Person]) -> None:
+        """Append `person` (a first landmark result) to `found` unless it is one of them; it is run
+        again from its own landmarks' region first, and must then not be a `_phantom`."""
+        if person is None or any(_same_person(person, p) for p in found):
+            return
+        person = self._landmarks(rgb, person.roi(), person.score) or person
+        if not any(_same_person(person, p) for p in found) and not _phantom(person, found):
+            found.append(person)
 
     def _follow(self, rgb: np.ndarray) -> list[_Person]:
         """Video mode: each followed person's landmarks from the region of its previous ones; the

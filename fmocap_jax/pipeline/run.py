@@ -17,7 +17,14 @@ step where the interrupt landed in a callback that swallows it (`progress.Interr
 finished frames' records stay, so `--resume` continues.
 
 Chunks start at multiples of `chunk`, so a resumed run (`--resume`) recomputes the chunk it was
-stopped in with the same batches as an uninterrupted run and produces the same outputs.
+stopped in with the same batches as an uninterrupted run and produces the same outputs. (With
+MediaPipe on a video, the detector's following of people and the fits' warm starts begin afresh at
+the resumed chunk, so its first frames can differ slightly from an uninterrupted run's.)
+
+Decoding and detection run one chunk ahead in a thread (`ahead.py`). On a video whose detector
+follows people (`Detection.follows`), the optimisation runs frame by frame, each followed person
+warm-started from its previous frame's fit (`_fit_frame_by_frame`); otherwise a chunk's people are
+one batch.
 """
 
 from __future__ import annotations
