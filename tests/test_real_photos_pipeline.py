@@ -2,8 +2,8 @@
 MediaPipe detecting every person, its 3D landmarks standing in for the modules, the optimisation.
 
 Photos (one folder, one run): scikit-image's astronaut and matplotlib's grace_hopper (one woman
-each, upper body), zidane.jpg (two men, cut at the hips) and bus.jpg (two whole men in front; a
-third, his face cut by the edge, is not found: see `pipeline/mediapipe_detector.py`) from the
+each, upper body), zidane.jpg (two men, cut at the hips) and bus.jpg (two whole men in front and
+a third walking out on the right, his face cut by the edge) from the
 ultralytics 8.4.190 wheel (conftest's `ultralytics_photos`). Per person: the reprojection error
 under 5% of the body box's height, elbows and knees within their anatomical limits, the fitted
 limbs' 3D directions near MediaPipe's world landmarks, left and right not swapped, and no arm left
@@ -40,7 +40,7 @@ BONES = {"left upper arm": ((16, 18), (11, 13)), "left forearm": ((18, 20), (13,
          "left thigh": ((1, 4), (23, 25)), "left shin": ((4, 7), (25, 27)),
          "right thigh": ((2, 5), (24, 26)), "right shin": ((5, 8), (26, 28))}
 VISIBLE = 0.5
-EXPECTED_PEOPLE = {"astronaut": (1, 1), "grace_hopper": (1, 1), "zidane": (2, 2), "bus": (2, 4)}
+EXPECTED_PEOPLE = {"astronaut": (1, 1), "grace_hopper": (1, 1), "zidane": (2, 2), "bus": (3, 3)}
 
 
 @pytest.fixture(scope="module")
