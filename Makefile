@@ -8,12 +8,12 @@ STAMP := $(VENV)/.installed-stamp
 # install `cv2`); its other dependencies are the `detect` extra (see pyproject.toml).
 MEDIAPIPE := mediapipe==0.10.14
 
-.PHONY: demo test bench clean
+.PHONY: demo test bench clean chromium
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/python -m pip install -q --upgrade pip
-	$(VENV)/bin/python -m pip install -q -e '.[dev,detect]'
+	$(VENV)/bin/python -m pip install -q -e '.[dev,detect,view]'
 	$(VENV)/bin/python -m pip install -q --no-deps $(MEDIAPIPE)
 	touch $(STAMP)
 
@@ -24,8 +24,15 @@ demo: $(STAMP)
 # so that a file's shared fixtures (a pipeline run, a training run) are made once.
 TEST_JOBS ?= 2
 
-test: $(STAMP)
+test: $(STAMP) chromium
 	$(VENV)/bin/python -m pytest -n $(TEST_JOBS) --dist loadfile
+
+# Headless Chromium (Debian's package) for the browser tests of `fmocap live` and `fmocap view`;
+# installed where apt can (root), else those tests skip and say why.
+chromium:
+	@command -v chromium >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 \
+		&& { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; } \
+		|| echo "make: chromium is not installed (needs root and apt): the browser tests will skip"; }
 
 bench: $(STAMP)
 	$(VENV)/bin/python experiments/bench_body_model.py
