@@ -8,7 +8,7 @@ timeline (a frame slider, a play/pause button playing at the source's frame rate
 and knee flexion) and which modules ran.
 
 The frame's image: the run's own `render/NNNNNN.png` (`--render png`: the overlay and side view as
-`fmocap run` drew them) where there is one, else the input frame (decoded again from the run's
+`fmocap run` drew them, its side view cut off) where there is one, else the input frame (decoded again from the run's
 input) with the meshes drawn over it by `overlay.overlay_frame`, each track in its colour. Input
 moved or deleted: the meshes and plots are still shown, the panel says the input is missing.
 
@@ -75,7 +75,8 @@ class MeshCache:
 class FrameImages:
     """The frame's image for the panel: (H, W', 3) uint8 RGB, or None with `problem` saying why.
 
-    Sources, in order: the run's render PNG of the frame; the input frame with the meshes drawn over
+    Sources, in order: the run's render PNG of the frame (its overlay; a side view is cut off, the
+    3D view shows the people from any side); the input frame with the meshes drawn over
     it (`overlay.overlay_frame`, one pass per person from the farthest to the nearest, each in its
     track's colour, no side view). A video is read on sequentially and reopened only to jump back or
     far ahead.
@@ -114,6 +115,9 @@ class FrameImages:
         png = self._run.render_pngs[frame] if self._run.render_pngs else None
         if png is not None:
             bgr = cv2.imread(str(png), cv2.IMREAD_COLOR)
+            size = self._run.image_sizes[frame]
+            if bgr is not None and size is not None and bgr.shape[:2] == (size[0], 2 * size[1]):
+                bgr = bgr[:, : size[1]]  # the render's side view: the page's 3D view shows more
             if bgr is not None:
                 return np.ascontiguousarray(bgr[:, :, ::-1])
         bgr = self._input_frame(frame)
@@ -162,7 +166,7 @@ def _plots(server, run: RunFolder) -> None:
 
     angle_dash = {"left elbow": (), "right elbow": (6.0, 3.0), "left knee": (2.0, 2.0), "right knee": (8.0, 2.0, 2.0, 2.0)}
     angle_colour = {"left elbow": "#d9480f", "right elbow": "#1971c2", "left knee": "#e8590c", "right knee": "#1864ab"}
-    x_axis = uplot.Scale(auto=False, range=(0.0, float(max(run.num_frames - 1, 1))))
+    x_axis = uplot.Scale(time=False, auto=False, range=(0.0, float(max(run.num_frames - 1, 1))))  # frames, not dates
     for t in run.track_ids:
         s = track_series(run.tracks[t])
         colour = "#%02x%02x%02x" % track_colour(t)
@@ -206,6 +210,7 @@ class RunView:
         server.on_client_connect(lambda client: look_from_the_camera(client, size))
 
         gui = server.gui
+        gui.configure_theme(control_width="large", show_share_button=False)  # room for the frame's image
         gui.add_markdown(f"**{run.path.name}**: {n} frames, {len(run.tracks)} track(s), "
                          f"{run.summary.get('mode', '?')}, {run.fps:g} fps")
         first = self.images.image(0)
