@@ -321,3 +321,36 @@ def test_timeline_data_of_the_demo_run(demo_run):
     assert "body simulated" in text
     assert status_line(3, 8, 1) == "frame 3 / 8, 1 person"
     assert status_line(0, 8, 2) == "frame 0 / 8, 2 people"
+
+
+def test_scrubbing_and_playing_move_the_page_through_the_frames(demo_run, model, capsys):
+    """The page's state on the server (no browser): the slider shows a frame, play runs to the end at
+    the run's rate and stops there."""
+    from fmocap_jax.viewer.run_view import RunView
+    from fmocap_jax.viewer.server import start_server
+
+    run = open_run_folder(demo_run[0])
+    server, _ = start_server(18600)
+    try:
+        view = RunView(server, run, model)
+        assert view.status.content == "frame 0 / 8, 1 person" and view.image.visible
+        first_image = view.image.image.copy()
+        view.slider.value = 5  # what a drag of the slider does, through its callback
+        assert view.status.content == "frame 5 / 8, 1 person"
+        assert not np.array_equal(view.image.image, first_image)
+        assert set(view.people._shown) == {"/people/track_0"}
+        started = time.perf_counter()
+        view.toggle()
+        assert view.play.label == "pause"
+        deadline = time.monotonic() + 30
+        while view.play.label == "pause" and time.monotonic() < deadline:
+            time.sleep(0.02)
+        played_s = time.perf_counter() - started
+        assert view.play.label == "play" and int(view.slider.value) == NUM_FRAMES - 1
+        assert view.status.content == f"frame {NUM_FRAMES - 1} / 8, 1 person"
+        assert played_s >= (NUM_FRAMES - 1 - 5) / run.fps * 0.9  # not faster than the clip
+        print(f"played frames 5-7 in {played_s:.2f} s at {run.fps:g} fps")
+        view.close()
+    finally:
+        server.stop()
+    assert "serving on http://127.0.0.1:" in capsys.readouterr().err

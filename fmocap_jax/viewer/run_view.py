@@ -280,8 +280,10 @@ class RunView:
                 time.sleep(max(0.0, start + (due + 1 - first) / self.run.fps - time.perf_counter()))
 
     def close(self) -> None:
+        """Stop the player (before the server stops: no update is sent to a closed page)."""
         self._stop.set()
         self._playing.clear()
+        self._player.join(timeout=2.0)
 
 
 def main_view(args) -> int:
