@@ -186,7 +186,7 @@ def test_live_page_in_a_browser(tmp_path):
     from fmocap_jax.viewer.scene import track_colour
 
     require_chromium()
-    clip = _write_clip(tmp_path / "clip.mp4", 30 * 90)  # 90 s: plays on while the screenshots are taken
+    clip = _write_clip(tmp_path / "clip.mp4", 30 * 300)  # 300 s: plays on while the (slow) screenshots are taken
     out = tmp_path / "rec"
     ARTIFACTS.mkdir(exist_ok=True)
     env = dict(os.environ, PYTHONUNBUFFERED="1")

@@ -527,7 +527,13 @@ def main_live(args) -> int:
                           f"{stats.processed} processed", stacklevel=2)
         capture.close()
         if loop.record is not None:
-            loop.finalize()
+            import signal
+
+            previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # a Ctrl-C now would leave no summary
+            try:
+                loop.finalize()
+            finally:
+                signal.signal(signal.SIGINT, previous)
         print(f"fmocap: {stats.processed} frames processed at {stats.fps():.1f} frames/s, latency median "
               f"{stats.latency_ms(50):.0f} ms, p95 {stats.latency_ms(95):.0f} ms, {stats.dropped} of "
               f"{stats.captured} captured dropped ({stats.ended})"
