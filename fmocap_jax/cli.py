@@ -43,6 +43,18 @@ def _convert_checkpoint(args: argparse.Namespace) -> None:
         print(f"ignored {len(net.unexpected_keys)} unexpected checkpoint key(s): {', '.join(net.unexpected_keys)}")
 
 
+def _live(args: argparse.Namespace) -> int:
+    from .viewer.live import main_live
+
+    return main_live(args)
+
+
+def _view(args: argparse.Namespace) -> int:
+    from .viewer.run_view import main_view
+
+    return main_view(args)
+
+
 def _exports(text: str) -> tuple[str, ...]:
     return tuple(part.strip().lower() for part in text.split(",") if part.strip())
 
@@ -139,6 +151,35 @@ def build_parser() -> argparse.ArgumentParser:
                      help="finger coordinates fitted per hand in optimize mode (0..45, default 6)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=_run)
+
+    live = sub.add_parser("live", help="live capture from a camera or a stream, shown in the browser")
+    live.add_argument("--camera", required=True, metavar="INDEX_OR_PATH",
+                      help="an OpenCV camera index (0, 1, ...) or a video file / stream URL (played at its own "
+                           "frame rate as a stand-in camera)")
+    live.add_argument("--port", type=int, default=8080, help="the page's port (default 8080; the next free one if taken)")
+    live.add_argument("--mode", choices=("copy-paste", "optimize"), default="copy-paste",
+                      help="integration per frame (default copy-paste; optimize when the machine keeps up)")
+    live.add_argument("--record", type=Path, default=None, metavar="DIR",
+                      help="also write a run folder as `fmocap run` does (records, tracks, BVH, summary.json)")
+    live.add_argument("--detection-confidence", type=float, default=0.3, metavar="P",
+                      help="MediaPipe's person-detection threshold, 0..1 (default 0.3)")
+    live.add_argument("--max-people", type=int, default=None, help="at most this many people per frame")
+    live.add_argument("--max-frames", type=int, default=None, metavar="N", help="stop after N processed frames")
+    live.add_argument("--smplx-model", type=Path, default=None,
+                      help="SMPL-X .npz/.pkl (default: the embedded synthetic model)")
+    live.add_argument("--body-checkpoint", type=Path, default=None,
+                      help="FrankMocap's body .pt or our converted .npz (default: MediaPipe's 3D landmarks)")
+    live.add_argument("--hand-checkpoint", type=Path, default=None,
+                      help="FrankMocap's pose_shape_best.pth or our converted .npz (default: MediaPipe's landmarks)")
+    live.add_argument("--hand-mean", type=Path, default=None, help="mean_mano_params.pkl (for a .pth hand checkpoint)")
+    live.set_defaults(func=_live)
+
+    view = sub.add_parser("view", help="a finished run (fmocap run or live --record) in the browser, in 3D over time")
+    view.add_argument("run_dir", type=Path, metavar="DIR", help="the run folder (the --out of fmocap run)")
+    view.add_argument("--port", type=int, default=8080, help="the page's port (default 8080; the next free one if taken)")
+    view.add_argument("--smplx-model", type=Path, default=None,
+                      help="the SMPL-X model the run used (default: the embedded synthetic model)")
+    view.set_defaults(func=_view)
 
     convert = sub.add_parser("convert-checkpoint",
                              help="convert FrankMocap's released hand or body network to our .npz")
