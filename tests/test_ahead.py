@@ -88,3 +88,17 @@ def test_stopping_early_finishes_the_thread():
         break
     assert threading.active_count() == before  # joined: the detector may be closed now
     assert len(calls) <= 16
+
+
+def test_the_thread_leaves_ctrl_c_to_the_main_thread():
+    import signal
+
+    masks = []
+
+    def detect(frame):
+        masks.append(signal.pthread_sigmask(signal.SIG_BLOCK, []))
+        return []
+
+    list(detected_chunks(_frames(2), detect, 2))
+    assert masks and all(signal.SIGINT in m for m in masks)
+    assert signal.SIGINT not in signal.pthread_sigmask(signal.SIG_BLOCK, [])

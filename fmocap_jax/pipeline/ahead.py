@@ -21,6 +21,7 @@ from collections.abc import Callable, Iterable, Iterator
 
 from ..errors import FmocapError
 from .detection import Detection
+from .progress import block_interrupts_in_this_thread
 from .sources import Frame
 
 __all__ = ["DetectedChunk", "detected_chunks"]
@@ -103,6 +104,7 @@ def detected_chunks(frames: Iterable[Frame], detect: Callable[[Frame], list[Dete
         return False
 
     def work() -> None:
+        block_interrupts_in_this_thread()
         try:
             for batch, decode_s in _chunks(frames, chunk):
                 if stop.is_set() or not put(_detect_chunk(batch, detect, max_people, decode_s)):

@@ -132,6 +132,7 @@ import numpy as np
 from ..errors import FmocapError
 from ..integration.keypoints import MEDIAPIPE_HOLISTIC
 from .detection import Detection, WorldLandmarks, detection_from_keypoints
+from .progress import block_interrupts_in_this_thread
 
 __all__ = [
     "DEFAULT_DETECTION_CONFIDENCE",
@@ -621,7 +622,8 @@ class MediaPipeDetector:
             for name, lanes in self._models.items():
                 for model in lanes:
                     model.process(blank if name == "detect" else region)
-        self._pool = concurrent.futures.ThreadPoolExecutor(max_workers=2, thread_name_prefix="mediapipe")
+        self._pool = concurrent.futures.ThreadPoolExecutor(
+            max_workers=2, thread_name_prefix="mediapipe", initializer=block_interrupts_in_this_thread)
         self.static_image_mode = bool(static_image_mode)
         self.max_people = max_people
         self.redetect_every = int(redetect_every)

@@ -34,7 +34,7 @@ from collections import deque
 from collections.abc import Callable
 from typing import TextIO
 
-__all__ = ["LOG_EVERY_S", "RECENT_STEPS", "InterruptGuard", "RunProgress", "duration_text", "stage_line"]
+__all__ = ["block_interrupts_in_this_thread", "LOG_EVERY_S", "RECENT_STEPS", "InterruptGuard", "RunProgress", "duration_text", "stage_line"]
 
 LOG_EVERY_S = 15.0
 """Longest gap between two progress lines of a stage when stderr is not a terminal."""
@@ -98,6 +98,14 @@ def _in_swallowing_callback(frame) -> bool:
             return True
         frame = frame.f_back
     return False
+
+
+def block_interrupts_in_this_thread() -> None:
+    """For a worker thread, first thing: block SIGINT in it, so that Ctrl-C always lands on the main
+    thread (the kernel may hand a process's signal to any thread that does not block it, and Python's
+    handler then runs only once that thread is next scheduled: late, on a loaded machine)."""
+    if threading.current_thread() is not threading.main_thread():
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
 
 
 class InterruptGuard:

@@ -85,7 +85,12 @@ class NewestFrame:
         self.kind = "camera" if isinstance(target, int) else ("stream" if _is_stream(target) else "video")
         if self.kind == "video" and not Path(target).is_file():
             raise CaptureError(f"--camera {target}: no such file (give a camera index, a video file or a stream URL)")
-        capture = cv2.VideoCapture(target) if isinstance(target, int) else cv2.VideoCapture(os.fspath(target))
+        quiet = cv2.utils.logging.getLogLevel()
+        cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)  # OpenCV's own WARN lines: ours is one
+        try:
+            capture = cv2.VideoCapture(target) if isinstance(target, int) else cv2.VideoCapture(os.fspath(target))
+        finally:
+            cv2.utils.logging.setLogLevel(quiet)
         if not capture.isOpened():
             capture.release()
             what = f"no camera at index {target}" if self.kind == "camera" else f"cannot open {target}"
@@ -136,6 +141,9 @@ class NewestFrame:
             self._cond.notify_all()
 
     def _read(self) -> None:
+        from ..pipeline.progress import block_interrupts_in_this_thread
+
+        block_interrupts_in_this_thread()
         failures = 0
         try:
             while not self._stop.is_set():

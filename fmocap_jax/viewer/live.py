@@ -203,6 +203,9 @@ class LiveLoop:
     # -- the detection thread --------------------------------------------------------------------
 
     def _detect_loop(self) -> None:
+        from ..pipeline.progress import block_interrupts_in_this_thread
+
+        block_interrupts_in_this_thread()
         try:
             while not self._stop.is_set():
                 frame = self.capture.take(timeout=0.2)

@@ -265,6 +265,9 @@ class RunView:
     def _play_loop(self) -> None:
         """While playing, move the slider to the frame due at the source's rate (frames that take
         longer to make than a frame's time are skipped, so playback keeps the clip's speed)."""
+        from ..pipeline.progress import block_interrupts_in_this_thread
+
+        block_interrupts_in_this_thread()
         while not self._stop.is_set():
             if not self._playing.wait(0.1):
                 continue
