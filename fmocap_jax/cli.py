@@ -43,6 +43,17 @@ def _convert_checkpoint(args: argparse.Namespace) -> None:
         print(f"ignored {len(net.unexpected_keys)} unexpected checkpoint key(s): {', '.join(net.unexpected_keys)}")
 
 
+def _add_model_arguments(parser: argparse.ArgumentParser, without_weights: str) -> None:
+    """The body model and the modules' weights (`fmocap run`, `fmocap live`)."""
+    parser.add_argument("--smplx-model", type=Path, default=None,
+                        help="SMPL-X .npz/.pkl (default: the embedded synthetic model)")
+    parser.add_argument("--body-checkpoint", type=Path, default=None,
+                        help=f"FrankMocap's body .pt or our converted .npz (default: {without_weights})")
+    parser.add_argument("--hand-checkpoint", type=Path, default=None,
+                        help=f"FrankMocap's pose_shape_best.pth or our converted .npz (default: {without_weights})")
+    parser.add_argument("--hand-mean", type=Path, default=None, help="mean_mano_params.pkl (for a .pth hand checkpoint)")
+
+
 def _live(args: argparse.Namespace) -> int:
     from .viewer.live import main_live
 
@@ -124,13 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="MediaPipe's person-detection threshold, 0..1 (default 0.3; higher finds fewer people)")
     run.add_argument("--keypoints", type=Path, default=None,
                      help="OpenPose JSON folder (BODY_25 + hands, one *_keypoints.json per frame)")
-    run.add_argument("--smplx-model", type=Path, default=None,
-                     help="SMPL-X .npz/.pkl (default: the embedded synthetic model)")
-    run.add_argument("--body-checkpoint", type=Path, default=None,
-                     help="FrankMocap's body .pt or our converted .npz (default: untrained, mean pose)")
-    run.add_argument("--hand-checkpoint", type=Path, default=None,
-                     help="FrankMocap's pose_shape_best.pth or our converted .npz (default: untrained, mean hand)")
-    run.add_argument("--hand-mean", type=Path, default=None, help="mean_mano_params.pkl (for a .pth hand checkpoint)")
+    _add_model_arguments(run, "untrained: the mean pose / hand, or MediaPipe's 3D landmarks where it detects")
     run.add_argument("--fast-hand-boxes", action="store_true",
                      help="hand boxes from the body module's hand joints (FrankMocap's fast mode)")
     run.add_argument("--smooth", action="store_true", help="smooth each track over time (the paper's kernel)")
@@ -165,13 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
                       help="MediaPipe's person-detection threshold, 0..1 (default 0.3)")
     live.add_argument("--max-people", type=int, default=None, help="at most this many people per frame")
     live.add_argument("--max-frames", type=int, default=None, metavar="N", help="stop after N processed frames")
-    live.add_argument("--smplx-model", type=Path, default=None,
-                      help="SMPL-X .npz/.pkl (default: the embedded synthetic model)")
-    live.add_argument("--body-checkpoint", type=Path, default=None,
-                      help="FrankMocap's body .pt or our converted .npz (default: MediaPipe's 3D landmarks)")
-    live.add_argument("--hand-checkpoint", type=Path, default=None,
-                      help="FrankMocap's pose_shape_best.pth or our converted .npz (default: MediaPipe's landmarks)")
-    live.add_argument("--hand-mean", type=Path, default=None, help="mean_mano_params.pkl (for a .pth hand checkpoint)")
+    _add_model_arguments(live, "MediaPipe's 3D landmarks")
     live.set_defaults(func=_live)
 
     view = sub.add_parser("view", help="a finished run (fmocap run or live --record) in the browser, in 3D over time")
