@@ -72,3 +72,29 @@ def pytest_collection_modifyitems(session, config, items):
     process busy while the other idles (longest-first scheduling)."""
     rank = {name: i for i, name in enumerate(SLOWEST_FILES)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+
+
+def _restore_sigint(where: str) -> None:
+    import signal
+    import warnings
+
+    changed = []
+    if signal.SIGINT in signal.pthread_sigmask(signal.SIG_BLOCK, []):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        changed.append("blocked")
+    if signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        changed.append(f"handled by {signal.getsignal(signal.SIGINT)!r}")
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    if changed:
+        warnings.warn(f"SIGINT {' and '.join(changed)} {where}: restored", stacklevel=1)
+
+
+@pytest.fixture(autouse=True)
+def _sigint_restored(request):
+    """Ctrl-C as a fresh process has it, for every test: the worker's SIGINT unblocked and handled by
+    Python's default handler (subprocesses inherit a blocked or ignored SIGINT). Full suites on 2
+    processes left it otherwise in a worker after some test (every Ctrl-C test after it failed; each
+    file alone passes), so a change is named in a warning (before or after which test) and put back."""
+    _restore_sigint(f"before {request.node.nodeid}")
+    yield
+    _restore_sigint(f"after {request.node.nodeid}")

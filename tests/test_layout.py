@@ -16,7 +16,8 @@ LAYERS = {
     "regressors": 3, "evaluation": 3,
     "integration": 4,
     "pipeline": 5, "training": 5,
-    "cli": 6,
+    "viewer": 6,
+    "cli": 7,
 }
 
 
