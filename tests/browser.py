@@ -28,9 +28,19 @@ def require_chromium() -> str:
 
 
 def screenshot(url: str, path: Path, *, size: tuple[int, int] = (1200, 800), wait_ms: int = 15000,
-               timeout_s: float = 120.0) -> np.ndarray:
+               timeout_s: float = 120.0, until=None, attempts: int = 3) -> np.ndarray:
     """Open `url` in headless Chromium, let it run `wait_ms` of (virtual) time, save the page as PNG
-    at `path` and return it as an (H, W, 3) uint8 BGR image."""
+    at `path` and return it as an (H, W, 3) uint8 BGR image. With `until` (image -> bool), shoot
+    again (up to `attempts` times) while it is false: on a loaded machine the page's scene can arrive
+    over its websocket after Chromium's virtual time ran out (seen with a full suite beside it)."""
+    for _ in range(attempts - 1 if until is not None else 0):
+        image = _shoot(url, path, size, wait_ms, timeout_s)
+        if until(image):
+            return image
+    return _shoot(url, path, size, wait_ms, timeout_s)
+
+
+def _shoot(url: str, path: Path, size: tuple[int, int], wait_ms: int, timeout_s: float) -> np.ndarray:
     import cv2
 
     chromium = require_chromium()

@@ -198,7 +198,8 @@ def test_live_page_in_a_browser(tmp_path):
         time.sleep(3.0)
         first = screenshot(url, ARTIFACTS / "live_1.png", wait_ms=8000)
         time.sleep(2.0)
-        second = screenshot(url, ARTIFACTS / "live_2.png", wait_ms=8000)
+        second = screenshot(url, ARTIFACTS / "live_2.png", wait_ms=8000, until=lambda shot: _orange_pixels(
+            shot[200:, :int(shot.shape[1] * 0.66)], track_colour(0)) > 300)
     finally:
         process.send_signal(signal.SIGINT)
         try:

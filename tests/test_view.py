@@ -127,6 +127,14 @@ def _colour_pixels(image_bgr: np.ndarray, rgb: tuple[int, int, int], hue_tol: in
     return (hue_diff <= hue_tol) & (hsv[..., 1] > 90) & (hsv[..., 2] > 60)
 
 
+def _holds_a_mesh(shot: np.ndarray) -> bool:
+    """Whether the left two thirds (the 3D view, the browser's corner notice left out) hold track 0's
+    colour: the screenshot's retry condition."""
+    view = shot[:, : int(shot.shape[1] * 0.6)].copy()
+    view[:170, :330] = 255
+    return int(_colour_pixels(view, track_colour(0)).sum()) > 3000
+
+
 def test_page_in_chromium_shows_the_overlay_and_the_mesh_on_a_taken_port(demo_run, tmp_path):
     from browser import require_chromium, screenshot
 
@@ -150,7 +158,7 @@ def test_page_in_chromium_shows_the_overlay_and_the_mesh_on_a_taken_port(demo_ru
             ready_s = time.perf_counter() - started
             shot_path = tmp_path / "view_demo.png"
             started = time.perf_counter()
-            shot = screenshot(f"http://127.0.0.1:{chosen}/", shot_path)
+            shot = screenshot(f"http://127.0.0.1:{chosen}/", shot_path, until=_holds_a_mesh)
             shot_s = time.perf_counter() - started
             ARTIFACTS.mkdir(exist_ok=True)
             shutil.copy(shot_path, ARTIFACTS / "view_demo.png")
