@@ -43,11 +43,11 @@ import numpy as np
 from ..files.atomic_files import atomic_write_json
 from ..body.body_model import SmplxModel, SmplxParams, load_smplx
 from ..errors import FmocapError
+from ..geometry.camera import body_camera_for_crop
 from ..integration.keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
 from ..integration.optimize import FitConfig
 from .ahead import DetectedChunk, detected_chunks
 from .detection import Detection
-from ..geometry.camera import body_camera_for_crop
 from .integrate import IntegrationResult, fit_weights, integrate_people, observation_of, robust_schedule
 from .modules import NetworkRegressors, PersonPrediction
 from .progress import InterruptGuard, RunProgress
