@@ -34,6 +34,7 @@ import tempfile
 from pathlib import Path
 
 import cv2
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_real import _fit_into, _write_clip  # noqa: E402
@@ -75,13 +76,17 @@ def main() -> None:
         n = max(stats.processed, 1)
         seconds = {**loop.seconds, **(loop._page.seconds if loop._page is not None else {})}
         ms = {k: round(1000 * v / n, 1) for k, v in seconds.items() if k != "decode"}
+        parts = np.median(np.array(stats.latency_parts_s[1:] or [(0.0,) * 4]), axis=0) * 1000
+        latency_parts = dict(zip(("waiting_for_detector", "detect", "waiting_after_detect", "rest"),
+                                 np.round(parts, 1).tolist()))
         result = {"fps": round(stats.fps(), 2), "latency_ms_median": round(stats.latency_ms(50), 1),
                   "latency_ms_p95": round(stats.latency_ms(95), 1), "dropped": stats.dropped,
                   "frames_captured": stats.captured, "frames_processed": stats.processed, "mode": args.mode,
-                  "ms_per_frame": ms}
+                  "ms_per_frame": ms, "latency_parts_ms_median": latency_parts}
         print(f"clip: {stats.captured} frames 640x480 at 30 frames/s ({args.seconds:g} s); compiled in {warm:.1f} s")
         print(f"{args.mode}: {stats.processed} processed at {result['fps']} frames/s, latency median "
               f"{result['latency_ms_median']} ms, p95 {result['latency_ms_p95']} ms, {stats.dropped} dropped")
+        print("latency parts (medians, ms): " + ", ".join(f"{k} {v}" for k, v in latency_parts.items()))
         print("ms per processed frame: " + ", ".join(f"{k} {v}" for k, v in ms.items())
               + " (detect in its own thread, overlapping the rest)")
         print(json.dumps(result))

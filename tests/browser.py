@@ -54,3 +54,15 @@ def _shoot(url: str, path: Path, size: tuple[int, int], wait_ms: int, timeout_s:
     image = cv2.imread(str(path), cv2.IMREAD_COLOR)
     assert image is not None, f"Chromium wrote no screenshot of {url}"
     return image
+
+
+def hue_pixels(image_bgr: np.ndarray, rgb: tuple[int, int, int], hue_tol: int = 6) -> np.ndarray:
+    """Mask of the pixels of `rgb`'s hue (shaded: any brightness above dark, saturated): a mesh in its
+    track's colour as WebGL lights it."""
+    import cv2
+
+    hsv = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2HSV).astype(np.int32)
+    target = int(cv2.cvtColor(np.uint8([[rgb[::-1]]]), cv2.COLOR_BGR2HSV)[0, 0, 0])
+    hue_diff = np.abs(hsv[..., 0] - target)
+    hue_diff = np.minimum(hue_diff, 180 - hue_diff)
+    return (hue_diff <= hue_tol) & (hsv[..., 1] > 90) & (hsv[..., 2] > 60)

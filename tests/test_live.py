@@ -151,6 +151,57 @@ def test_record_writes_a_complete_run_folder(tmp_path, capsys):
     assert main(["live", "--camera", str(clip), "--record", str(out)]) == 2
 
 
+def test_optimize_mode_warm_starts_each_followed_person(tmp_path, capsys):
+    clip = _write_clip(tmp_path / "clip.mp4", 90)
+    out = tmp_path / "rec"
+    code = main(["live", "--camera", str(clip), "--port", "18943", "--record", str(out), "--max-frames", "4",
+                 "--mode", "optimize"])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["mode"] == "optimize"
+    people = [f["people"][0] for f in summary["frames"]]
+    assert len(people) >= 2 and all("optimization" in p["modules"] for p in people)
+    assert [p["warm_start"] for p in people] == [False] + [True] * (len(people) - 1)
+    assert all(p["reproj_px"] is not None and p["reproj_px"] < 0.05 * 480 for p in people)
+
+
+class _FailingRead:
+    """An OpenCV capture whose reads fail after `good` frames (a camera unplugged)."""
+
+    def __init__(self, inner, good: int):
+        self.inner, self.good = inner, good
+
+    def read(self):
+        self.good -= 1
+        return self.inner.read() if self.good >= 0 else (False, None)
+
+    def __getattr__(self, name):
+        return getattr(self.inner, name)
+
+
+def test_a_camera_lost_mid_run_keeps_and_finalises_the_frames(tmp_path, capsys, monkeypatch):
+    import fmocap_jax.viewer.capture as capture_module
+
+    class LostAfterTen(NewestFrame):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.kind = "stream"  # a failed read is a stream's loss, not a file's end
+            self._capture = _FailingRead(self._capture, 10)
+
+    monkeypatch.setattr(capture_module, "NewestFrame", LostAfterTen)
+    clip = _write_clip(tmp_path / "clip.mp4", 300)
+    out = tmp_path / "rec"
+    code = main(["live", "--camera", str(clip), "--port", "18945", "--record", str(out)])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert "fmocap: warning: the camera " in err and "was lost after 11 frames" in err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["source"]["ended"] == "lost" and summary["source"]["frames_captured"] == 11
+    assert 1 <= summary["num_frames"] <= 11 and summary["tracks"]
+    assert len(list((out / "frames").glob("*.npz"))) == summary["num_frames"]
+
+
 # --------------------------------------------------------------------------------------------------
 # the page in headless Chromium
 # --------------------------------------------------------------------------------------------------
@@ -181,7 +232,7 @@ def _orange_pixels(image_bgr: np.ndarray, rgb) -> int:
 
 
 def test_live_page_in_a_browser(tmp_path):
-    from browser import require_chromium, screenshot
+    from browser import hue_pixels, require_chromium, screenshot
 
     from fmocap_jax.viewer.scene import track_colour
 
@@ -198,8 +249,8 @@ def test_live_page_in_a_browser(tmp_path):
         time.sleep(3.0)
         first = screenshot(url, ARTIFACTS / "live_1.png", wait_ms=8000)
         time.sleep(2.0)
-        second = screenshot(url, ARTIFACTS / "live_2.png", wait_ms=8000, until=lambda shot: _orange_pixels(
-            shot[200:, :int(shot.shape[1] * 0.66)], track_colour(0)) > 300)
+        second = screenshot(url, ARTIFACTS / "live_2.png", wait_ms=8000, until=lambda shot: hue_pixels(
+            shot[200:, :int(shot.shape[1] * 0.66)], track_colour(0)).sum() > 3000)
     finally:
         process.send_signal(signal.SIGINT)
         try:
@@ -222,7 +273,7 @@ def test_live_page_in_a_browser(tmp_path):
     assert not_white > 20000, "no camera image in the panel"
     share = _orange_pixels(panel, colour) / not_white
     assert share > plain_share + 0.1, (share, plain_share)
-    assert _orange_pixels(second[200:, :panel_x], colour) > 300, "no mesh in the 3D view"
+    assert hue_pixels(second[200:, :panel_x], colour).sum() > 3000, "no mesh in the 3D view"
     # the frame counter advanced (and the image moved): the two screenshots differ in the panel
     assert np.abs(first[:, panel_x:].astype(int) - second[:, panel_x:].astype(int)).sum() > 0
     # Ctrl-C finalised the run folder

@@ -25,6 +25,7 @@ import cv2
 import numpy as np
 import pytest
 
+from browser import hue_pixels
 from fmocap_jax.cli import main as cli_main
 from fmocap_jax.viewer.run_folder import (FLEXION_JOINTS, flexion_degrees, modules_markdown, open_run_folder,
                                           status_line, track_series)
@@ -118,21 +119,12 @@ def _find_image(screen: np.ndarray, image: np.ndarray, widths) -> tuple[float, t
     return best
 
 
-def _colour_pixels(image_bgr: np.ndarray, rgb: tuple[int, int, int], hue_tol: int = 6) -> np.ndarray:
-    """Mask of the pixels of `rgb`'s hue (shaded: any brightness above dark, saturated)."""
-    hsv = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2HSV).astype(np.int32)
-    target = int(cv2.cvtColor(np.uint8([[rgb[::-1]]]), cv2.COLOR_BGR2HSV)[0, 0, 0])
-    hue_diff = np.abs(hsv[..., 0] - target)
-    hue_diff = np.minimum(hue_diff, 180 - hue_diff)
-    return (hue_diff <= hue_tol) & (hsv[..., 1] > 90) & (hsv[..., 2] > 60)
-
-
 def _holds_a_mesh(shot: np.ndarray) -> bool:
     """Whether the left two thirds (the 3D view, the browser's corner notice left out) hold track 0's
     colour: the screenshot's retry condition."""
     view = shot[:, : int(shot.shape[1] * 0.6)].copy()
     view[:170, :330] = 255
-    return int(_colour_pixels(view, track_colour(0)).sum()) > 3000
+    return int(hue_pixels(view, track_colour(0)).sum()) > 3000
 
 
 def test_page_in_chromium_shows_the_overlay_and_the_mesh_on_a_taken_port(demo_run, tmp_path):
@@ -197,7 +189,7 @@ def test_page_in_chromium_shows_the_overlay_and_the_mesh_on_a_taken_port(demo_ru
     # the top-left corner are left out.
     view = shot[:, : max(0, x - 20)].copy()
     view[:170, :330] = 255
-    mesh = _colour_pixels(view, track_colour(0))
+    mesh = hue_pixels(view, track_colour(0))
     assert mesh.sum() > 3000, f"only {mesh.sum()} pixels of track 0's colour in the 3D view"
     ys, xs = np.nonzero(mesh)
     assert np.ptp(ys) > 100 and np.ptp(xs) > 40, "the coloured pixels do not make a person-sized shape"
@@ -271,7 +263,7 @@ def test_without_a_render_the_input_frame_gets_the_tracks_meshes(demo_run, model
         assert rgb.shape == plain.shape
         changed = np.abs(rgb.astype(int) - plain).max(axis=2) > 30
         assert 2000 < changed.sum() < 0.5 * changed.size, changed.sum()  # a person's mesh, not the whole frame
-        assert _colour_pixels(np.ascontiguousarray(rgb[:, :, ::-1]), track_colour(0))[changed].mean() > 0.3
+        assert hue_pixels(np.ascontiguousarray(rgb[:, :, ::-1]), track_colour(0))[changed].mean() > 0.3
 
 
 def test_an_input_moved_away_still_shows_meshes_and_plots(demo_run, model, tmp_path):
@@ -362,3 +354,45 @@ def test_scrubbing_and_playing_move_the_page_through_the_frames(demo_run, model,
     finally:
         server.stop()
     assert "serving on http://127.0.0.1:" in capsys.readouterr().err
+
+
+class _RecordingGui:
+    """The parts of viser's GUI API `_plots` calls, recording what it is given."""
+
+    def __init__(self):
+        self.plots, self.texts = [], []
+
+    def add_folder(self, *args, **kwargs):
+        import contextlib
+
+        return contextlib.nullcontext()
+
+    def add_uplot(self, data, series, **kwargs):
+        self.plots.append((kwargs.get("title"), [np.asarray(d) for d in data]))
+
+    def add_markdown(self, text):
+        self.texts.append(text)
+
+
+def test_frames_without_a_reprojection_error_are_left_out_of_its_plot(demo_run):
+    from types import SimpleNamespace
+
+    from fmocap_jax.viewer.run_view import _plots
+
+    run = open_run_folder(demo_run[0])
+    track = dict(run.tracks[0])
+    track["reproj_px"] = np.asarray(track["reproj_px"], np.float64).copy()
+    track["reproj_px"][[2, 5]] = np.nan
+    run.tracks[0] = track
+    gui = _RecordingGui()
+    _plots(SimpleNamespace(gui=gui), run)
+    (title, (frames, values)), (angles_title, angles) = gui.plots
+    assert title == "reprojection error (px)" and angles_title == "flexion (degrees)"
+    np.testing.assert_array_equal(frames, [0, 1, 3, 4, 6, 7])
+    assert np.isfinite(values).all() and (values > 0).all()
+    assert len(angles) == 5 and all(len(a) == NUM_FRAMES for a in angles)
+    track["reproj_px"][:] = np.nan
+    gui = _RecordingGui()
+    _plots(SimpleNamespace(gui=gui), run)
+    assert [t for t, _ in gui.plots] == ["flexion (degrees)"]
+    assert "*no reprojection error recorded*" in gui.texts

@@ -43,7 +43,7 @@ from .progress import RunProgress
 from .records import PARAM_FIELDS, FrameRecord, read_frame_record, record_path
 from .tracking import link_tracks
 
-__all__ = ["DEFAULT_FPS", "RunOutputs", "finalize_run", "read_track"]
+__all__ = ["DEFAULT_FPS", "RunOutputs", "finalize_run", "people_image_vertices", "read_track"]
 
 DEFAULT_FPS = 30.0
 """Frame rate assumed for image folders (BVH frame time, rendered video)."""
@@ -82,6 +82,21 @@ def _image_joints(model: SmplxModel, params: SmplxParams, camera, scale, top_lef
 
 _PER_FRAME = {fn: jax.jit(jax.vmap(fn, in_axes=(None, 0, 0, 0, 0)))
               for fn in (_image_vertices, _model_vertices, _image_joints)}
+
+
+def people_image_vertices(model: SmplxModel, arrays: dict[str, np.ndarray]) -> list[np.ndarray]:
+    """Each person's (V, 3) image-frame vertices (pixels + depth) from one frame record's arrays,
+    the people padded to a power of two so that few programs are compiled (`fmocap live`)."""
+    people = len(arrays["camera"])
+    if not people:
+        return []
+    idx = np.minimum(np.arange(1 << (people - 1).bit_length()), people - 1)
+    params = SmplxParams(*(jnp.asarray(arrays[f][idx], jnp.float32) for f in PARAM_FIELDS))
+    out = _PER_FRAME[_image_vertices](model, params, jnp.asarray(arrays["camera"][idx], jnp.float32),
+                                      jnp.asarray(arrays["crop_scale"][idx], jnp.float32),
+                                      jnp.asarray(arrays["crop_top_left"][idx], jnp.float32))
+    out = np.asarray(out)
+    return [out[p] for p in range(people)]
 
 
 def _in_batches(fn, model, arrays: dict[str, np.ndarray], rows: np.ndarray | None = None, batch: int = _BATCH):

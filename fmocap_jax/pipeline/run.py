@@ -54,8 +54,8 @@ from .progress import InterruptGuard, RunProgress
 from .records import PARAM_FIELDS, FrameRecord, ModuleOutputs, read_frame_record, record_path, write_frame_record
 from .sources import Frame, open_source
 
-__all__ = ["MODES", "DETECTORS", "EXPORTS", "RunOptions", "RunReport", "module_sources", "resolve_detector",
-           "run_pipeline"]
+__all__ = ["MODES", "DETECTORS", "EXPORTS", "RunOptions", "RunReport", "check_out_dir", "fit_chunk",
+           "load_regressors", "module_sources", "resolve_detector", "run_pipeline"]
 
 MODES = ("copy-paste", "optimize")
 DETECTORS = ("auto", "openpose", "mediapipe", "none")
@@ -223,7 +223,9 @@ def resolve_detector(options: RunOptions) -> RunOptions:
     return dataclasses.replace(options, detector="mediapipe")
 
 
-def _load_regressors(options: RunOptions, model: SmplxModel) -> NetworkRegressors:
+def load_regressors(options: RunOptions, model: SmplxModel) -> NetworkRegressors:
+    """The modules `options` asks for: FrankMocap's networks from their checkpoints, else MediaPipe's
+    landmarks (with the MediaPipe detector), else the mean pose / hand."""
     from ..regressors.frankmocap import load_frankmocap_body, load_frankmocap_hand
 
     body = load_frankmocap_body(options.body_checkpoint) if options.body_checkpoint is not None else None
@@ -273,7 +275,9 @@ def module_sources(regressors) -> dict[str, str]:
             "hands": hands or ("frankmocap_network" if regressors.hand_trained else "mean_hand")}
 
 
-def _check_out_dir(out: Path, fingerprint: dict, resume: bool) -> None:
+def check_out_dir(out: Path, fingerprint: dict, resume: bool) -> None:
+    """Refuse (`FmocapError`) a folder holding a previous run's records unless `resume`, and a resume
+    with another `fingerprint` (options and input) than the run's `run.json`."""
     run_file = out / "run.json"
     has_records = (out / "frames").is_dir() and any((out / "frames").glob("*.npz"))
     if has_records and not resume:
@@ -346,7 +350,7 @@ def run_pipeline(
 
         load_extra_regressor(options.extra_joint_regressor, model.num_vertices)
     if regressors is None:
-        regressors = _load_regressors(options, model)
+        regressors = load_regressors(options, model)
     detector_counts: dict[str, int] = {}
     detect, keypoint_set, close_detector = _make_detector(options, source.num_frames, source.kind == "video",
                                                           detector_counts)
@@ -370,7 +374,7 @@ def run_pipeline(
 
     fingerprint = options.fingerprint(input_path)
     out.mkdir(parents=True, exist_ok=True)
-    _check_out_dir(out, fingerprint, options.resume)
+    check_out_dir(out, fingerprint, options.resume)
     atomic_write_json(out / "run.json", fingerprint)
     start = _done_prefix(out, options.chunk) if options.resume else 0
 
@@ -483,11 +487,13 @@ def _fit_frame_by_frame(model, people, observations, config, num_frames: int,
     return results, warm
 
 
-def _process_chunk(detected: DetectedChunk, out, model, mode, config, regressors, k, seconds, state,
-                   progress) -> dict[int, float]:
-    """Regress, integrate and write one detected chunk; adds each stage's time to `seconds`, and to
-    `state` the people fitted and the poor fits (the first one warned about); returns each frame's
-    record-writing seconds by frame index."""
+def fit_chunk(detected: DetectedChunk, model, mode, config, regressors, k, seconds, state,
+              progress) -> list[FrameRecord]:
+    """Regress and integrate one detected chunk: each frame's record, in memory (`_process_chunk`
+    writes them; `fmocap live` shows them and writes them only with `--record`). Adds each stage's
+    time to `seconds`, and to `state` the people fitted, the poor fits (the first one warned
+    about) and the followed people's fits (the next chunk's warm starts). Each person's meta holds
+    `follows`: MediaPipe's id of the person it follows in video mode (else None)."""
     chunk, detections, problems = detected.frames, detected.detections, detected.problems
     for frame, problem in zip(chunk, problems):
         if problem is not None:
@@ -517,7 +523,7 @@ def _process_chunk(detected: DetectedChunk, out, model, mode, config, regressors
     chunk_seconds = {"decode": detected.decode_s, "detect": detected.detect_s, "regress": t2 - t1,
                      "integrate": t3 - t2}
     timings = {stage: round(s / len(chunk), 5) for stage, s in chunk_seconds.items()}  # the chunk's share per frame
-    write_times = {}
+    records = []
     for f, frame in enumerate(chunk):
         entries, meta_people = [], []
         skipped = len(detections[f]) - len(per_frame[f])
@@ -549,14 +555,25 @@ def _process_chunk(detected: DetectedChunk, out, model, mode, config, regressors
                 "reproj_px": None if result.reproj_px is None else round(result.reproj_px, 4),
                 "reproj_px_init": None if result.reproj_px_init is None else round(result.reproj_px_init, 4),
                 "warm_start": warm_start,
+                "follows": det.follows,
             })
         meta = {"index": frame.index, "name": frame.name,
                 "image_size": None if frame.image is None else list(frame.image.shape[:2]),
                 "problem": problems[f], "people_skipped": skipped,
                 "timings_s": timings}
         meta["people"] = meta_people
+        records.append(FrameRecord(meta, _person_arrays(entries, k, model)))
+    return records
+
+
+def _process_chunk(detected: DetectedChunk, out, model, mode, config, regressors, k, seconds, state,
+                   progress) -> dict[int, float]:
+    """`fit_chunk`, and its records written into `out`; returns each frame's record-writing seconds
+    by frame index."""
+    write_times = {}
+    for record in fit_chunk(detected, model, mode, config, regressors, k, seconds, state, progress):
         tw = time.perf_counter()
-        write_frame_record(out, FrameRecord(meta, _person_arrays(entries, k, model)))
-        write_times[frame.index] = time.perf_counter() - tw
-        seconds["write"] += write_times[frame.index]
+        write_frame_record(out, record)
+        write_times[record.meta["index"]] = time.perf_counter() - tw
+        seconds["write"] += write_times[record.meta["index"]]
     return write_times

@@ -6,10 +6,10 @@ worked on, an older one waiting is dropped and counted, nothing queues):
 
     capture (`capture.NewestFrame`)  ->  detect (MediaPipe in video mode, following people from
     one processed frame to the next)  ->  this thread: regress, integrate (copy-and-paste, or the
-    optimisation warm-started from each followed person's previous fit), write the frame's record
-    (`run._process_chunk` on a one-frame chunk: the same record `fmocap run` writes), the people's
-    image-frame vertices from it, the meshes drawn over the frame (`overlay.overlay_frame`), and
-    everything pushed to the page.
+    optimisation warm-started from each followed person's previous fit): `run.fit_chunk` on a
+    one-frame chunk gives the same record `fmocap run` writes (written only with `--record`); then
+    the people's image-frame vertices from it, the meshes drawn over the frame (`quick_overlay`),
+    and everything pushed to the page.
 
 Detection of the next frame overlaps the rest of this one (MediaPipe releases the GIL), as in
 `fmocap run` (`pipeline/ahead.py`). The page (viser, `server.py`) shows the overlay image (JPEG) and
@@ -19,17 +19,14 @@ capture to sent, frames dropped) in its panel, and the bodies and hands in its 3
 
 `--record DIR`: the records go into DIR (numbered by processed frame; each record's name carries the
 captured frame's number) and at the end `exports.finalize_run` writes the tracks, BVH and
-`summary.json` as `fmocap run` does. Without it the records go to a temporary folder, each removed
-once shown. The end: `--max-frames`, a file played to its end, Ctrl-C (caught: finalised, exit 0),
+`summary.json` as `fmocap run` does. Without it nothing is written. The end: `--max-frames`, a file played to its end, Ctrl-C (caught: finalised, exit 0),
 or a camera / stream lost mid-run (warned, finalised, exit 0).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import shutil
 import sys
-import tempfile
 import threading
 import time
 import warnings
@@ -38,10 +35,14 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import FmocapError
+from .quick_overlay import quick_overlay
 
 __all__ = ["LiveStats", "LiveLoop", "main_live", "status_line"]
 
 JPEG_QUALITY = 80
+PANEL_IMAGE_WIDTH = 400
+"""The overlay image's width in the panel (it is shown about 370 px wide), pixels; a wider frame is
+scaled down before the meshes are drawn over it."""
 LIVE_EXPORTS = ("bvh",)
 """What `--record` exports besides the per-track motion (the issue: records, tracks, BVH, summary)."""
 
@@ -58,6 +59,9 @@ class LiveStats:
     """Per processed frame: capture to its result sent to the page."""
     sent_at: list = dataclasses.field(default_factory=list)
     """Per processed frame: `time.perf_counter()` when it was sent."""
+    latency_parts_s: list = dataclasses.field(default_factory=list)
+    """Per processed frame, its latency in parts: `(waiting for the detector, detection, waiting
+    for this thread, the rest)`."""
     source_fps: float | None = None
     ended: str = "max-frames"
     """Why it stopped: `max-frames`, `end of file`, `lost`, `interrupted`."""
@@ -133,15 +137,15 @@ class LiveLoop:
         from ..integration.optimize import FitConfig
         from ..pipeline.integrate import fit_weights, robust_schedule
         from ..pipeline.mediapipe_detector import MediaPipeDetector
-        from ..pipeline.run import _load_regressors, module_sources, LANDMARK_NOTE, UNTRAINED_NOTE
+        from ..pipeline.run import LANDMARK_NOTE, UNTRAINED_NOTE, load_regressors, module_sources
 
         self.capture = capture
         self.options = options
         self.server = server
         self.model = load_smplx(options.smplx_model) if model is None else model
-        self.regressors = _Remembering(_load_regressors(options, self.model))
+        self.regressors = load_regressors(options, self.model)
         self.keypoint_set = MEDIAPIPE_HOLISTIC
-        self.sources = module_sources(self.regressors.inner)
+        self.sources = module_sources(self.regressors)
         self.notes = []
         for what, key, mean in (("body regressor", "body", "mean_pose"), ("hand regressor", "hands", "mean_hand")):
             if self.sources[key] == mean:
@@ -159,7 +163,6 @@ class LiveLoop:
         self.detector = MediaPipeDetector(static_image_mode=False, max_people=options.max_people,
                                           min_detection_confidence=options.detection_confidence)
         self.record = None if record is None else Path(record)
-        self.out = self.record or Path(tempfile.mkdtemp(prefix="fmocap_live_"))
         self.stats = LiveStats(source_fps=capture.fps if capture.paced else capture.source_fps)
         self.write_times: dict[int, float] = {}
         self.seconds = dict.fromkeys(("decode", "detect", "regress", "integrate", "write", "vertices", "show"), 0.0)
@@ -171,34 +174,34 @@ class LiveLoop:
         self._faces = np.asarray(self.model.faces, np.int32)
 
     def warm_up(self, image: np.ndarray, frames: int = 2) -> float:
-        """Compile the programs (detection, modules, integration, vertices, overlay) on `image`
+        """Compile the programs (detection, modules, integration, vertices) on `image`
         before the capture starts, so the first live frames are not minutes late; returns seconds.
         Nothing is recorded or shown."""
+        started = time.perf_counter()
+        state = {"people": 0, "poor_fits": 0, "fits": {}}
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            for n in range(frames):
+                found = list(self.detector(image))[:self.options.max_people or None]
+                record = self._fit(n, f"warm_{n}", image, found, 0.0, dict.fromkeys(self.seconds, 0.0), state)
+                self._vertices(record)
+        return time.perf_counter() - started
+
+    def _fit(self, index: int, name: str, image, detections, detect_s: float, seconds: dict, state: dict):
+        """One frame's record (`run.fit_chunk` on a one-frame chunk)."""
         from ..pipeline.ahead import DetectedChunk
         from ..pipeline.progress import RunProgress
-        from ..pipeline.records import read_frame_record, record_path
-        from ..pipeline.run import _process_chunk
+        from ..pipeline.run import fit_chunk
         from ..pipeline.sources import Frame
 
-        started = time.perf_counter()
-        scratch = Path(tempfile.mkdtemp(prefix="fmocap_live_warm_"))
-        state = {"people": 0, "poor_fits": 0, "fits": {}}
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                for n in range(frames):
-                    found = list(self.detector(image))[:self.options.max_people or None]
-                    chunk = DetectedChunk([Frame(n, f"warm_{n}", image)], [found], [None], 0.0, 0.0)
-                    _process_chunk(chunk, scratch, self.model, self.mode, self.config, self.regressors,
-                                   self.keypoint_set.num_keypoints, dict.fromkeys(self.seconds, 0.0), state,
-                                   RunProgress(False))
-                    record = read_frame_record(record_path(scratch, n))
-                    if record is not None and record.num_people:
-                        vertices = _image_vertices(self.model, record.arrays)
-                        quick_overlay(image, list(zip([0] * len(vertices), vertices)), self._faces)
-        finally:
-            shutil.rmtree(scratch, ignore_errors=True)
-        return time.perf_counter() - started
+        chunk = DetectedChunk([Frame(index, name, image)], [detections], [None], 0.0, detect_s)
+        return fit_chunk(chunk, self.model, self.mode, self.config, self.regressors,
+                         self.keypoint_set.num_keypoints, seconds, state, RunProgress(False))[0]
+
+    def _vertices(self, record) -> list[np.ndarray]:
+        from ..pipeline.exports import people_image_vertices
+
+        return people_image_vertices(self.model, record.arrays)
 
     # -- the detection thread --------------------------------------------------------------------
 
@@ -217,7 +220,7 @@ class LiveLoop:
                 found = self.detector(frame.image)
                 if self.options.max_people:
                     found = found[:self.options.max_people]
-                self._detected.put((frame, list(found), time.perf_counter() - t0))
+                self._detected.put((frame, list(found), t0, time.perf_counter()))
         except BaseException as err:  # noqa: BLE001 - raised in the main thread
             self._error = err
         finally:
@@ -230,11 +233,11 @@ class LiveLoop:
         threads are stopped; the records written so far stay). `on_frame(stats)` after each."""
         if self.record is not None:
             from ..files.atomic_files import atomic_write_json
-            from ..pipeline.run import _check_out_dir
+            from ..pipeline.run import check_out_dir
 
             fingerprint = self._fingerprint()
             self.record.mkdir(parents=True, exist_ok=True)
-            _check_out_dir(self.record, fingerprint, False)
+            check_out_dir(self.record, fingerprint, False)
             atomic_write_json(self.record / "run.json", fingerprint)
         thread = threading.Thread(target=self._detect_loop, name="fmocap-detect", daemon=True)
         thread.start()
@@ -265,40 +268,34 @@ class LiveLoop:
         self.stats.captured = self.capture.captured
         self.stats.dropped = self.capture.dropped + self._detected.dropped
 
-    def _process(self, captured, detections, detect_s: float) -> None:
-        from ..pipeline.ahead import DetectedChunk
-        from ..pipeline.progress import RunProgress
-        from ..pipeline.records import read_frame_record, record_path
-        from ..pipeline.run import _process_chunk
-        from ..pipeline.sources import Frame
+    def _process(self, captured, detections, detect_start: float, detect_end: float) -> None:
+        from ..pipeline.records import write_frame_record
 
+        taken = time.perf_counter()
+        detect_s = detect_end - detect_start
         n = self.stats.processed
         stem = "camera" if self.capture.kind == "camera" else Path(str(self.capture.target)).stem or "stream"
-        frame = Frame(n, f"{stem}_{captured.index:012d}", captured.image)
         self.seconds["detect"] += detect_s
-        chunk = DetectedChunk([frame], [detections], [None], 0.0, detect_s)
-        self.write_times.update(_process_chunk(chunk, self.out, self.model, self.mode, self.config, self.regressors,
-                                               self.keypoint_set.num_keypoints, self.seconds, self._state,
-                                               RunProgress(False)))
+        record = self._fit(n, f"{stem}_{captured.index:012d}", captured.image, detections, detect_s,
+                           self.seconds, self._state)
         t0 = time.perf_counter()
-        path = record_path(self.out, n)
-        record = read_frame_record(path)
-        if self.record is None:
-            path.unlink(missing_ok=True)
-        predicted = self.regressors.last[0] if self.regressors.last else []
-        kept = [det for det, pred in zip(detections, predicted) if pred is not None]
-        track_ids = [det.follows for det in kept]
-        vertices = _image_vertices(self.model, record.arrays) if record is not None and record.num_people else []
+        if self.record is not None:
+            write_frame_record(self.record, record)
+            self.write_times[n] = time.perf_counter() - t0
+            self.seconds["write"] += self.write_times[n]
         t1 = time.perf_counter()
-        self.seconds["vertices"] += t1 - t0
-        self.stats.people = len(vertices)
+        people = list(zip([p["follows"] for p in record.meta["people"]], self._vertices(record)))
+        t2 = time.perf_counter()
+        self.seconds["vertices"] += t2 - t1
+        self.stats.people = len(people)
         self.stats.processed += 1
         self._update_counts()
         if self._page is not None:
-            self._page.show(captured.image, list(zip(track_ids, vertices)), self._faces, self.stats)
+            self._page.show(captured.image, people, self._faces, self.stats)
         now = time.perf_counter()
-        self.seconds["show"] += now - t1
+        self.seconds["show"] += now - t2
         self.stats.latencies_s.append(now - captured.captured)
+        self.stats.latency_parts_s.append((detect_start - captured.captured, detect_s, taken - detect_end, now - taken))
         self.stats.sent_at.append(now)
         if self._page is not None:
             self._page.status(self.stats)
@@ -311,11 +308,9 @@ class LiveLoop:
     # -- the end ----------------------------------------------------------------------------------
 
     def close(self) -> None:
-        """Close the detector and remove the temporary records folder (not `--record`'s)."""
+        """Close the detector."""
         self._stop.set()
         self.detector.close()
-        if self.record is None:
-            shutil.rmtree(self.out, ignore_errors=True)
 
     def finalize(self):
         """`--record`: the tracks, BVH and `summary.json` from the records (`exports.finalize_run`)."""
@@ -336,110 +331,6 @@ class LiveLoop:
                             source_info=source_info, modules=self.sources, detector_counts=counts)
 
 
-class _Remembering:
-    """The regressors, remembering the last call's predictions (which detections got a person)."""
-
-    def __init__(self, inner):
-        self.inner = inner
-        self.last = None
-
-    def predict(self, frames):
-        self.last = self.inner.predict(frames)
-        return self.last
-
-    def __getattr__(self, name):
-        return getattr(self.inner, name)
-
-
-_VERTEX_PROGRAM = None
-
-
-def _image_vertices(model, arrays: dict) -> list[np.ndarray]:
-    """Each person's (V, 3) image-frame vertices from a record's arrays (exports' program), people
-    padded to a power of two so that few programs are compiled."""
-    global _VERTEX_PROGRAM
-    from ..body.body_model import SmplxParams
-    from ..pipeline import exports
-
-    if _VERTEX_PROGRAM is None:
-        _VERTEX_PROGRAM = exports._PER_FRAME[exports._image_vertices]
-    people = len(arrays["camera"])
-    size = 1 << max(people - 1, 0).bit_length()
-
-    def pad(a):
-        a = np.asarray(a)
-        return np.concatenate([a, np.repeat(a[-1:], size - people, axis=0)]) if size > people else a
-
-    params = SmplxParams(**{name: pad(arrays[name]).astype(np.float32) for name in SmplxParams._fields})
-    out = _VERTEX_PROGRAM(model, params, pad(arrays["camera"]).astype(np.float32),
-                          pad(arrays["crop_scale"]).astype(np.float32), pad(arrays["crop_top_left"]).astype(np.float32))
-    out = np.asarray(out)
-    return [out[p] for p in range(people)]
-
-
-LIGHT_DIR = np.array([-0.3, -0.4, -1.0]) / np.linalg.norm([-0.3, -0.4, -1.0])
-"""Towards the light, image frame (as `geometry/render.py`'s default): from the viewer, up left."""
-AMBIENT = 0.35
-SHADES = 12
-SLABS = 12
-SUBPIXEL_BITS = 2
-
-
-def quick_overlay(image_bgr: np.ndarray, people, faces: np.ndarray, alpha: float = 0.85) -> np.ndarray:
-    """The meshes drawn over a frame fast enough for live video: the faces turned to the camera,
-    flat-shaded (Lambert + ambient), painted far to near with OpenCV's polygon filling in `SLABS`
-    depth slabs of `SHADES` shades each (a few dozen calls, not one per triangle), each person in
-    its track's colour (`scene.track_colour`). An approximation of `overlay.overlay_frame` (which
-    z-buffers every pixel, ~0.15-0.2 s a 640 x 480 frame here): where two surfaces overlap within
-    one slab the order can be wrong by a slab's depth.
-
-    Args:
-      image_bgr: (H, W, 3) uint8 frame (not modified).
-      people: `(track id or None, (V, 3) image-frame vertices)` each.
-      faces: (F, 3) triangle indices.
-    """
-    import cv2
-
-    from .scene import track_colour
-
-    out = image_bgr.copy()
-    if not people:
-        return out
-    canvas = np.zeros_like(image_bgr)  # the shades are never black (ambient): black = not drawn
-    polys, depths, shades, colours = [], [], [], []
-    for c, (track_id, vertices) in enumerate(people):
-        tri = np.asarray(vertices, np.float64)[faces]
-        normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-        length = np.linalg.norm(normal, axis=1)
-        keep = (normal[:, 2] < 0) & (length > 1e-12)
-        tri, normal, length = tri[keep], normal[keep], length[keep]
-        lambert = np.abs(normal @ LIGHT_DIR) / length
-        shade = np.minimum(((AMBIENT + (1 - AMBIENT) * lambert) * SHADES).astype(np.int32), SHADES - 1)
-        polys.append(tri[:, :, :2])
-        depths.append(tri[:, :, 2].mean(axis=1))
-        shades.append(shade)
-        colours.append(np.full(len(tri), c))
-    if not sum(len(p) for p in polys):
-        return out
-    polys, depths = np.concatenate(polys), np.concatenate(depths)
-    shades, owner = np.concatenate(shades), np.concatenate(colours)
-    rgb = [track_colour(t) for t, _ in people]
-    points = np.round(polys * (1 << SUBPIXEL_BITS)).astype(np.int32)
-    order = np.argsort(-depths, kind="stable")  # far first
-    for slab in np.array_split(order, min(SLABS, len(order))):
-        key = owner[slab] * SHADES + shades[slab]
-        for k in np.unique(key):
-            rows = slab[key == k]
-            c, level = divmod(int(k), SHADES)
-            r, g, b = rgb[c]
-            scale = (level + 0.5) / SHADES
-            colour = tuple(max(1.0, v * scale) for v in (b, g, r))
-            cv2.fillPoly(canvas, points[rows], colour, lineType=cv2.LINE_8, shift=SUBPIXEL_BITS)
-    drawn = canvas.any(axis=2)
-    out[drawn] = (alpha * canvas[drawn] + (1 - alpha) * image_bgr[drawn]).astype(np.uint8)
-    return out
-
-
 class _Page:
     """What the page shows: the overlay image and the status line in the panel, the meshes in 3D."""
 
@@ -455,11 +346,19 @@ class _Page:
         self.people = PeopleLayer(server)
         self._window: list[float] = []
         self.seconds: dict[str, float] = {}
-        server.on_client_connect(lambda client: look_from_the_camera(client, self.image_size))
+        look_from_the_camera(server, self.image_size)
 
     def show(self, image_bgr, people, faces, stats) -> None:
+        import cv2
+
         t0 = time.perf_counter()
-        drawn = quick_overlay(image_bgr, people, faces)
+        height, width = image_bgr.shape[:2]
+        scale = min(1.0, PANEL_IMAGE_WIDTH / width)
+        if scale < 1.0:  # drawn at the size the panel shows it
+            image_bgr = cv2.resize(image_bgr, (PANEL_IMAGE_WIDTH, max(1, round(height * scale))),
+                                   interpolation=cv2.INTER_AREA)
+        drawn = quick_overlay(image_bgr, [(t, v * np.array([scale, scale, 1.0], np.float32)) for t, v in people],
+                              faces)
         t1 = time.perf_counter()
         self.image.image = np.ascontiguousarray(drawn[..., ::-1])
         t2 = time.perf_counter()
@@ -498,13 +397,13 @@ def main_live(args) -> int:
 
     options = _options(args)
     if args.record is not None:
-        from ..pipeline.run import _check_out_dir
+        from ..pipeline.run import check_out_dir
 
         record = Path(args.record)
         if record.exists() and not record.is_dir():
             raise FmocapError(f"--record {record}: not a folder")
         if record.is_dir():
-            _check_out_dir(record, {}, False)  # a previous run's records: refuse before opening anything
+            check_out_dir(record, {}, False)  # a previous run's records: refuse before opening anything
     capture = NewestFrame(args.camera, start=False)
     loop = None
     server = None

@@ -171,10 +171,14 @@ def _plots(server, run: RunFolder) -> None:
         s = track_series(run.tracks[t])
         colour = "#%02x%02x%02x" % track_colour(t)
         with server.gui.add_folder(f"track {t} ({len(s.frames)} frames)", expand_by_default=t == run.track_ids[0]):
-            reproj = np.nan_to_num(s.reproj_px, nan=0.0)
-            server.gui.add_uplot((s.frames, reproj), (uplot.Series(label="frame"),
-                                                      uplot.Series(label="reprojection px", stroke=colour, width=2)),
-                                 title="reprojection error (px)", scales={"x": x_axis}, aspect=2.0)
+            fitted = np.isfinite(s.reproj_px)  # frames without a value (no keypoints to compare) are left out
+            if fitted.any():
+                server.gui.add_uplot((s.frames[fitted], s.reproj_px[fitted]),
+                                     (uplot.Series(label="frame"),
+                                      uplot.Series(label="reprojection px", stroke=colour, width=2)),
+                                     title="reprojection error (px)", scales={"x": x_axis}, aspect=2.0)
+            else:
+                server.gui.add_markdown("*no reprojection error recorded*")
             server.gui.add_uplot(
                 (s.frames, *s.angles.values()),
                 (uplot.Series(label="frame"),
@@ -207,7 +211,7 @@ class RunView:
         self._stop = threading.Event()
         n = run.num_frames
         size = run.image_size
-        server.on_client_connect(lambda client: look_from_the_camera(client, size))
+        look_from_the_camera(server, size)
 
         gui = server.gui
         gui.configure_theme(control_width="large", show_share_button=False)  # room for the frame's image

@@ -33,14 +33,17 @@ def image_frame_to_scene(vertices: np.ndarray, image_height: float) -> np.ndarra
     return np.stack([v[:, 0], v[:, 2], -v[:, 1]], axis=1).astype(np.float32)
 
 
-def look_from_the_camera(client, image_size: tuple[int, int], distance: float = 1.5) -> None:
-    """Point one page's view (a viser client handle) at the image's centre from in front, as the
-    capture camera saw it: `image_size` is (H, W); `distance` in image heights."""
+def look_from_the_camera(server, image_size: tuple[int, int], distance: float = 2.0) -> None:
+    """Every page's first view (and its "Reset View"), a viser server's `initial_camera`: at the
+    image's centre from in front, as the capture camera saw it, the field of view just holding the
+    image's height. `image_size` is (H, W); `distance` in image heights."""
     height, width = image_size
     centre = np.array([0.5 * width / height, 0.0, -0.5])
-    client.camera.position = tuple(centre + np.array([0.0, -distance, 0.0]))
-    client.camera.look_at = tuple(centre)
-    client.camera.up_direction = (0.0, 0.0, 1.0)
+    camera = server.initial_camera
+    camera.position = tuple(centre + np.array([0.0, -distance, 0.0]))
+    camera.look_at = tuple(centre)
+    camera.up = (0.0, 0.0, 1.0)
+    camera.fov = float(2.0 * np.arctan(0.6 / distance))  # radians, vertical
 
 
 class PeopleLayer:
