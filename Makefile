@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed-stamp
 # install `cv2`); its other dependencies are the `detect` extra (see pyproject.toml).
 MEDIAPIPE := mediapipe==0.10.14
 
-.PHONY: demo test bench clean chromium
+.PHONY: demo test bench clean chromium notebooks
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -33,6 +33,10 @@ chromium:
 	@command -v chromium >/dev/null 2>&1 || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1 \
 		&& { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null; } \
 		|| echo "make: chromium is not installed (needs root and apt): the browser tests will skip"; }
+
+# Every notebook run top to bottom and stored with its outputs (commit the result).
+notebooks: $(STAMP)
+	$(VENV)/bin/python notebooks/refresh.py
 
 bench: $(STAMP)
 	$(VENV)/bin/python experiments/bench_body_model.py
