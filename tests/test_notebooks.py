@@ -1,5 +1,6 @@
 """Every notebook under notebooks/ runs top to bottom (a notebook that no longer runs fails the build),
-and some notebooks' printed results are checked (`CHECKS`)."""
+some notebooks' printed results are checked (`CHECKS`; the newer ones end with their own asserts),
+and every notebook is stored with its outputs (`make notebooks`), pictures included, under 1 MB."""
 
 import re
 from pathlib import Path
@@ -42,6 +43,27 @@ CHECKS = {"03_pipeline.ipynb": _check_pipeline}
 
 def test_there_are_notebooks():
     assert NOTEBOOKS
+
+
+def _pictures(notebook) -> int:
+    return sum(1 for cell in notebook.cells if cell.cell_type == "code" for o in cell.get("outputs", [])
+               if o.output_type in ("display_data", "execute_result")
+               and {"image/png", "image/jpeg"} & set(o.get("data", {})))
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_notebook_is_stored_with_its_outputs(path):
+    """A reader on the repository's page sees results: every code cell was run (in order, by one
+    kernel: `make notebooks`), there are pictures, and the file stays under 1 MB."""
+    notebook = nbformat.read(path, as_version=4)
+    code = [cell for cell in notebook.cells if cell.cell_type == "code"]
+    counts = [cell.get("execution_count") for cell in code]
+    unrun = [i for i, n in enumerate(counts) if n is None]
+    assert not unrun, f"{path.name}: code cells {unrun} were not run: `make notebooks`, then commit"
+    assert counts == sorted(counts), f"{path.name}: cells run out of order ({counts}): `make notebooks`"
+    assert not [o for cell in code for o in cell.outputs if o.output_type == "error"], f"{path.name}: an error is stored"
+    assert _pictures(notebook) >= 2, f"{path.name}: fewer than 2 pictures among its outputs"
+    assert path.stat().st_size < 1_000_000, f"{path.name}: {path.stat().st_size} bytes"
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
