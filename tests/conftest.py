@@ -60,7 +60,8 @@ def ultralytics_photos(tmp_path_factory) -> dict[str, np.ndarray]:
                                    cv2.IMREAD_COLOR) for name in ("zidane", "bus")}
 
 
-SLOWEST_FILES = ("test_live.py", "test_hand_training.py", "test_integration_optimize.py", "test_notebooks.py", "test_pipeline_run.py",
+SLOWEST_FILES = ("test_notebooks.py", "test_notebooks_second.py", "test_live.py", "test_hand_training.py",
+                 "test_integration_optimize.py", "test_pipeline_run.py",
                  "test_cli.py", "test_integration_exemplar.py", "test_integration_geometry.py", "test_body_training.py",
                  "test_smoothing.py", "test_training_runs.py", "test_real_photos_pipeline.py", "test_view.py")
 """The files with the most compiling (a fresh clone's `--durations`), longest first."""

@@ -66,8 +66,14 @@ def test_notebook_is_stored_with_its_outputs(path):
     assert path.stat().st_size < 1_000_000, f"{path.name}: {path.stat().st_size} bytes"
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
-def test_notebook_runs(path, tmp_path):
+SECOND_FILE = ("02_integration.ipynb", "04_real_photos.ipynb", "06_ablation.ipynb")
+"""The notebooks run by `test_notebooks_second.py`: `make test` hands whole files to its 2 processes
+(`--dist loadfile`), so the ~20 minutes of notebooks are split over two files of about equal time."""
+
+
+def run_notebook(path: Path, tmp_path: Path) -> None:
+    """Execute a copy of the notebook in a fresh kernel (cwd `tmp_path`); no cell may fail, and its
+    `CHECKS` entry (if any) must hold."""
     notebook = nbformat.read(path, as_version=4)
     NotebookClient(notebook, timeout=600, kernel_name="python3",
                    resources={"metadata": {"path": str(tmp_path)}}).execute()
@@ -77,3 +83,8 @@ def test_notebook_runs(path, tmp_path):
     if path.name in CHECKS:
         stdout = "".join(o.text for o in outputs if o.output_type == "stream" and o.name == "stdout")
         CHECKS[path.name](notebook, stdout)
+
+
+@pytest.mark.parametrize("path", [p for p in NOTEBOOKS if p.name not in SECOND_FILE], ids=lambda p: p.name)
+def test_notebook_runs(path, tmp_path):
+    run_notebook(path, tmp_path)

@@ -9,7 +9,7 @@ under 5% of the body box's height, elbows and knees within their anatomical limi
 limbs' 3D directions near MediaPipe's world landmarks, left and right not swapped, and no arm left
 in the T-pose of the start of an untrained fit.
 
-Measured (embedded model): reprojection 1.5-10.6 px = 0.4-2.9% of the box heights; bone
+Measured (embedded model): reprojection 1.4-11.1 px = 0.3-2.9% of the box heights; bone
 directions 2-26 degrees from the landmarks' (weak perspective fits x and y; z comes from the
 landmarks as a prior only).
 """
