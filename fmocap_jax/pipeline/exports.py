@@ -90,13 +90,8 @@ def people_image_vertices(model: SmplxModel, arrays: dict[str, np.ndarray]) -> l
     people = len(arrays["camera"])
     if not people:
         return []
-    idx = np.minimum(np.arange(1 << (people - 1).bit_length()), people - 1)
-    params = SmplxParams(*(jnp.asarray(arrays[f][idx], jnp.float32) for f in PARAM_FIELDS))
-    out = _PER_FRAME[_image_vertices](model, params, jnp.asarray(arrays["camera"][idx], jnp.float32),
-                                      jnp.asarray(arrays["crop_scale"][idx], jnp.float32),
-                                      jnp.asarray(arrays["crop_top_left"][idx], jnp.float32))
-    out = np.asarray(out)
-    return [out[p] for p in range(people)]
+    _, out = next(_in_batches(_image_vertices, model, arrays, batch=1 << (people - 1).bit_length()))
+    return list(out)
 
 
 def _in_batches(fn, model, arrays: dict[str, np.ndarray], rows: np.ndarray | None = None, batch: int = _BATCH):

@@ -55,7 +55,7 @@ from .records import PARAM_FIELDS, FrameRecord, ModuleOutputs, read_frame_record
 from .sources import Frame, open_source
 
 __all__ = ["MODES", "DETECTORS", "EXPORTS", "RunOptions", "RunReport", "check_out_dir", "fit_chunk",
-           "load_regressors", "module_sources", "resolve_detector", "run_pipeline"]
+           "load_regressors", "module_sources", "resolve_detector", "run_pipeline", "write_records"]
 
 MODES = ("copy-paste", "optimize")
 DETECTORS = ("auto", "openpose", "mediapipe", "none")
@@ -395,8 +395,8 @@ def run_pipeline(
                 for detected in detected_chunks(source.frames(start), detect, options.chunk, options.max_people):
                     seconds["decode"] += detected.decode_s
                     seconds["detect"] += detected.detect_s
-                    write_times.update(_process_chunk(detected, out, model, mode, config, regressors, k, seconds,
-                                                      state, progress))
+                    records = fit_chunk(detected, model, mode, config, regressors, k, seconds, state, progress)
+                    write_times.update(write_records(out, records, seconds))
                     atomic_write_json(out / "frames" / WRITE_TIMES,
                                       {str(i): round(v, 6) for i, v in sorted(write_times.items())})
                     if not processed:
@@ -489,7 +489,7 @@ def _fit_frame_by_frame(model, people, observations, config, num_frames: int,
 
 def fit_chunk(detected: DetectedChunk, model, mode, config, regressors, k, seconds, state,
               progress) -> list[FrameRecord]:
-    """Regress and integrate one detected chunk: each frame's record, in memory (`_process_chunk`
+    """Regress and integrate one detected chunk: each frame's record, in memory (`write_records`
     writes them; `fmocap live` shows them and writes them only with `--record`). Adds each stage's
     time to `seconds`, and to `state` the people fitted, the poor fits (the first one warned
     about) and the followed people's fits (the next chunk's warm starts). Each person's meta holds
@@ -566,12 +566,11 @@ def fit_chunk(detected: DetectedChunk, model, mode, config, regressors, k, secon
     return records
 
 
-def _process_chunk(detected: DetectedChunk, out, model, mode, config, regressors, k, seconds, state,
-                   progress) -> dict[int, float]:
-    """`fit_chunk`, and its records written into `out`; returns each frame's record-writing seconds
-    by frame index."""
+def write_records(out: Path, records: Sequence[FrameRecord], seconds: dict[str, float]) -> dict[int, float]:
+    """Write frame records into the run folder `out`, adding the time to `seconds["write"]`; returns
+    each record's writing seconds by frame index."""
     write_times = {}
-    for record in fit_chunk(detected, model, mode, config, regressors, k, seconds, state, progress):
+    for record in records:
         tw = time.perf_counter()
         write_frame_record(out, record)
         write_times[record.meta["index"]] = time.perf_counter() - tw

@@ -19,8 +19,9 @@ capture to sent, frames dropped) in its panel, and the bodies and hands in its 3
 
 `--record DIR`: the records go into DIR (numbered by processed frame; each record's name carries the
 captured frame's number) and at the end `exports.finalize_run` writes the tracks, BVH and
-`summary.json` as `fmocap run` does. Without it nothing is written. The end: `--max-frames`, a file played to its end, Ctrl-C (caught: finalised, exit 0),
-or a camera / stream lost mid-run (warned, finalised, exit 0).
+`summary.json` as `fmocap run` does. Without it nothing is written. The end: `--max-frames`, a file
+played to its end, Ctrl-C (caught: finalised, exit 0), or a camera / stream lost mid-run (warned,
+finalised, exit 0).
 """
 
 from __future__ import annotations
@@ -269,7 +270,7 @@ class LiveLoop:
         self.stats.dropped = self.capture.dropped + self._detected.dropped
 
     def _process(self, captured, detections, detect_start: float, detect_end: float) -> None:
-        from ..pipeline.records import write_frame_record
+        from ..pipeline.run import write_records
 
         taken = time.perf_counter()
         detect_s = detect_end - detect_start
@@ -278,11 +279,8 @@ class LiveLoop:
         self.seconds["detect"] += detect_s
         record = self._fit(n, f"{stem}_{captured.index:012d}", captured.image, detections, detect_s,
                            self.seconds, self._state)
-        t0 = time.perf_counter()
         if self.record is not None:
-            write_frame_record(self.record, record)
-            self.write_times[n] = time.perf_counter() - t0
-            self.seconds["write"] += self.write_times[n]
+            self.write_times.update(write_records(self.record, [record], self.seconds))
         t1 = time.perf_counter()
         people = list(zip([p["follows"] for p in record.meta["people"]], self._vertices(record)))
         t2 = time.perf_counter()

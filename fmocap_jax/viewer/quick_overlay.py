@@ -53,7 +53,7 @@ def quick_overlay(image_bgr: np.ndarray, people, faces: np.ndarray, alpha: float
     x1, y1 = np.clip(np.ceil([xs.max(), ys.max()]).astype(int) + 1, 0, [width, height])
     if x1 <= x0 or y1 <= y0:
         return out
-    # drawn in the meshes' bounding box only; shades are never black (ambient): black = not drawn
+    # drawn in the meshes' bounding box only
     offset = np.array([x0, y0], np.float32)
     light = LIGHT_DIR.astype(np.float32)
     parts = []  # per person: corners (T, 3, 2) fill points, (T,) depth, shade key, small
@@ -73,16 +73,17 @@ def quick_overlay(image_bgr: np.ndarray, people, faces: np.ndarray, alpha: float
     if not len(depths):
         return out
     # painted as keys (person * SHADES + shade, + 1; 0: nothing), coloured at the end
-    height, width = y1 - y0, x1 - x0
-    painted = np.zeros((height, width), np.uint16)
+    box_height, box_width = y1 - y0, x1 - x0
+    painted = np.zeros((box_height, box_width), np.uint16)
     order = np.argsort(-depths, kind="stable")  # far first: a slab is a run of this order
     corners, keys, small = corners[order], keys[order], small[order]
-    points = np.round(corners * (1 << SUBPIXEL_BITS)).astype(np.int32)
+    points = np.round(corners * (1 << SUBPIXEL_BITS)).astype(np.int32)  # fill coordinates, fixed point
     # a small triangle is set as pixels at its `_DOT_WEIGHTS` points (a fill costs ~1 us a triangle)
     tiny = np.flatnonzero(small)
     xy = corners[tiny].transpose(0, 2, 1).reshape(-1, 3) @ _DOT_WEIGHTS.T  # (T * 2, points)
     xy = np.round(xy).astype(np.int32).reshape(len(tiny), 2, -1)
-    dots = np.clip(xy[:, 1], 0, height - 1) * width + np.clip(xy[:, 0], 0, width - 1)  # (T, points) flat
+    dots = (np.clip(xy[:, 1], 0, box_height - 1) * box_width
+            + np.clip(xy[:, 0], 0, box_width - 1))  # (T, points) flat indices
     dot_keys = (keys[tiny] + 1).astype(np.uint16)[:, None]
     flat = painted.reshape(-1)
     bounds = np.linspace(0, len(order), min(SLABS, len(order)) + 1).astype(int)
