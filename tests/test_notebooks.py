@@ -86,5 +86,6 @@ def run_notebook(path: Path, tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("path", [p for p in NOTEBOOKS if p.name not in SECOND_FILE], ids=lambda p: p.name)
+@pytest.mark.timeout(1800)  # a whole notebook (05 took 13 min in a fresh clone under double load); a cell: 600 s
 def test_notebook_runs(path, tmp_path):
     run_notebook(path, tmp_path)
