@@ -34,11 +34,20 @@ CROP_SIZE = 224
 SPIN_FOCAL_LENGTH = 5000.0
 """The focal length (pixels, for a CROP_SIZE image) SPIN uses to turn its camera into a translation."""
 
+DEFAULT_BODY_CAMERA = (0.9, 0.0, 0.0)
+"""The body camera `[s, tx, ty]` a body prediction starts from when nothing better is known: the mean
+camera of SPIN's `smpl_mean_params.npz` (the body regressor's initial estimate, `init_cam`): a 1.8 m tall
+person spans 0.81 of the crop's side."""
+
+DEFAULT_HAND_CAMERA = (5.0, 0.0, 0.0)
+"""The hand camera `[s, tx, ty]` a hand prediction starts from: the first three entries of FrankMocap's
+hand `mean_params` (the hand regressor's initial estimate): a 0.2 m long hand spans half the crop's side."""
+
 UPRIGHT = np.diag([1.0, -1.0, -1.0])
 """The half turn about x between the model frame (y up, facing +z) and the image frame (x right, y down,
 looking along +z): `UPRIGHT @ R` turns a model-frame rotation `R` into the image frame, and back (it is
 its own inverse). The mean pose faces the camera with `global_orient` = this rotation (angle pi about
-x). float64, read-only."""
+x). The same matrix turns an OpenGL camera frame (y up, looking along -z) into ours. float64, read-only."""
 UPRIGHT.setflags(write=False)
 
 

@@ -24,6 +24,8 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .camera import UPRIGHT
+
 DEFAULT_COLOR = (0.85, 0.75, 0.65)
 """Default mesh colour, (B, G, R) in 0..1: a light blue."""
 
@@ -406,8 +408,7 @@ def _view_rotate(verts: np.ndarray, yaw_deg: float, pitch_deg: float) -> np.ndar
     cy, sy, cp, sp = np.cos(yaw), np.sin(yaw), np.cos(pitch), np.sin(pitch)
     rot_yaw = np.array([[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]])
     rot_pitch = np.array([[1.0, 0.0, 0.0], [0.0, cp, -sp], [0.0, sp, cp]])
-    to_image = np.diag([1.0, -1.0, -1.0])  # y up -> y down, towards viewer -> smaller depth
-    return verts @ (to_image @ rot_pitch @ rot_yaw).T
+    return verts @ (UPRIGHT @ rot_pitch @ rot_yaw).T  # UPRIGHT: y up -> y down, towards the viewer -> smaller depth
 
 
 def _fit_scale(rotated: np.ndarray, size: tuple[int, int], margin: float) -> float:

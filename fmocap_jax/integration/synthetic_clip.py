@@ -24,7 +24,7 @@ from jaxtyping import Array, Bool, Float
 
 from ..body import skeleton
 from ..body.body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
-from ..geometry.camera import CropInfo, crop_to_image, project_body_weak_perspective
+from ..geometry.camera import DEFAULT_HAND_CAMERA, CropInfo, crop_to_image, project_body_weak_perspective
 from ..body.hand_model import HandParams
 from ..regressors.outputs import BodyPrediction, HandPrediction
 from ..geometry.rotation import axis_angle_to_matrix, matrix_to_axis_angle, perturb_rotations
@@ -107,7 +107,7 @@ def _frame(model, keypoints: KeypointSet, key, dtype, noise_px, joint_error_deg,
         orient = perturb_rotations(keys[8 + i], matrix_to_axis_angle(wrist_global)[None], hand_orient_error_deg)[0]
         fingers = truth.left_hand_pose if side == "left" else truth.right_hand_pose
         fingers = perturb_rotations(keys[10 + i], fingers, finger_error_deg)
-        hands.append(HandPrediction(camera=jnp.asarray([5.0, 0.0, 0.0], dtype),
+        hands.append(HandPrediction(camera=jnp.asarray(DEFAULT_HAND_CAMERA, dtype),
                                     params=HandParams(global_orient=orient, hand_pose=fingers, betas=truth.betas)))
     truth_wb = WholeBody(params=truth, camera=camera, hands_used=jnp.ones(2, bool))
     return truth_wb, body, hands[0], hands[1], jnp.ones(2, bool), observation

@@ -47,7 +47,7 @@ import numpy as np
 
 from ..body import skeleton
 from ..body.body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
-from ..geometry.camera import UPRIGHT as _UPRIGHT, CropInfo
+from ..geometry.camera import CROP_SIZE, DEFAULT_BODY_CAMERA, DEFAULT_HAND_CAMERA, UPRIGHT, CropInfo
 from ..geometry.rotation import axis_angle_to_matrix, matrix_to_axis_angle
 from ..body.hand_model import HandParams
 from ..integration.keypoints import KeypointSet
@@ -112,9 +112,9 @@ class PersonPrediction(NamedTuple):
 
 def mean_hand_prediction(dtype=np.float32) -> HandPrediction:
     """The untrained hand module's prediction: the model's mean hand (zero offsets), FrankMocap's
-    initial hand camera `[5, 0, 0]`, identity wrist orientation (ignored: the pipeline gives an
+    initial hand camera (`DEFAULT_HAND_CAMERA`), identity wrist orientation (ignored: the pipeline gives an
     untrained hand no orientation prior), zero betas."""
-    return HandPrediction(camera=np.array([5.0, 0.0, 0.0], dtype),
+    return HandPrediction(camera=np.array(DEFAULT_HAND_CAMERA, dtype),
                           params=HandParams(np.zeros(3, dtype), np.zeros((15, 3), dtype), np.zeros(10, dtype)))
 
 
@@ -140,14 +140,14 @@ def mean_body_prediction(
       crop: the body crop.
     Returns:
       `BodyPrediction` (float32): rotmats (24, 3, 3) (joint 0 the half turn about x, the rest
-      identity), zero betas, the fitted camera (s = 0.9, t = 0 when fewer than two keypoints are usable).
+      identity), zero betas, the fitted camera (`DEFAULT_BODY_CAMERA` when fewer than two keypoints are usable).
     """
     wanted = {skeleton.JOINT_NAMES.index(name) for name in MEAN_BODY_CAMERA_PARTS}
     rows = [i for i, j in enumerate(keypoint_set.joint_ids) if j in wanted]
     ids = tuple(keypoint_set.model_joint_ids[rows].tolist())
-    model_xy = (np.asarray(_rest_keypoints(model, ids), np.float64) @ _UPRIGHT.T)[:, :2]
+    model_xy = (np.asarray(_rest_keypoints(model, ids), np.float64) @ UPRIGHT.T)[:, :2]
     rotmats = np.broadcast_to(np.eye(3), (24, 3, 3)).copy()
-    rotmats[0] = _UPRIGHT
+    rotmats[0] = UPRIGHT
     return BodyPrediction(rotmats=rotmats.astype(np.float32), betas=np.zeros(10, np.float32),
                           camera=_fit_body_camera(model_xy, keypoints[rows], crop).astype(np.float32))
 
@@ -156,12 +156,12 @@ def _fit_body_camera(model_xy: np.ndarray, keypoints: np.ndarray, crop: CropInfo
     """The weak-perspective camera `[s, tx, ty]` taking (N, 2) model `(x, y)` (metres, camera
     frame) onto (N, 3) `(x, y, confidence)` image keypoints: the confidence-weighted least-squares
     2D scale and translation in the body crop's normalised coordinates (`u / 112 - 1`);
-    `[0.9, 0, 0]` when fewer than two keypoints are usable."""
+    `DEFAULT_BODY_CAMERA` when fewer than two keypoints are usable."""
     ratio, top_left = float(np.asarray(crop.scale_ratio)), np.asarray(crop.top_left, np.float64)
-    image_xy = (keypoints[:, :2] - top_left) * ratio / 112.0 - 1.0  # normalised crop coordinates
+    image_xy = (keypoints[:, :2] - top_left) * ratio / (CROP_SIZE / 2) - 1.0  # normalised crop coordinates
     usable = np.isfinite(image_xy).all(axis=1) & np.isfinite(model_xy).all(axis=1)
     weight = np.where(usable, np.nan_to_num(keypoints[:, 2]), 0.0)
-    camera = np.array([0.9, 0.0, 0.0])
+    camera = np.array(DEFAULT_BODY_CAMERA)
     if np.count_nonzero(weight > 0) >= 2:
         w = weight / weight.sum()
         model_xy, image_xy = np.nan_to_num(model_xy), np.nan_to_num(image_xy)

@@ -71,11 +71,12 @@ from jaxtyping import Array, Float
 from ..files.atomic_files import atomic_write
 from ..errors import CheckpointError
 from .resnet import init_resnet50, resnet50_features, resnet50_params_from_state_dict, resnet50_trunk_train
+from ..body.hand_model import HAND_VECTOR_SIZE
+from ..geometry.camera import DEFAULT_BODY_CAMERA, DEFAULT_HAND_CAMERA, UPRIGHT
 from ..geometry.rotation import matrix_to_rot6d, rot6d_to_matrix
 from ..files.torch_checkpoint import flatten_state_dict, load_torch_checkpoint, state_dict_from_checkpoint, strip_prefix
 
 __all__ = [
-    "BODY_INIT_CAM",
     "BODY_NUM_ITER",
     "HAND_NUM_ITER",
     "BodyRegressor",
@@ -100,7 +101,6 @@ __all__ = [
 
 HAND_NUM_ITER = 3
 BODY_NUM_ITER = 3
-HAND_VECTOR_SIZE = 61
 BODY_POSE_SIZE = 144  # 24 joints x 6D
 BODY_NUM_JOINTS = 24
 FEATURE_SIZE = 2048
@@ -304,7 +304,8 @@ def _take_linear(sd, prefix: str, n_in: int, n_out: int, consumed: set[str]) -> 
 
 
 def hand_mean_params(mean_pose: np.ndarray) -> np.ndarray:
-    """FrankMocap's hand `mean_params` (61,): `[5, 0, 0] + [0, 0, 0] + mean_pose[3:48] + zeros(10)`.
+    """FrankMocap's hand `mean_params` (61,): `DEFAULT_HAND_CAMERA` `[5, 0, 0]` + `[0, 0, 0]` (wrist) +
+    `mean_pose[3:48]` (fingers) + `zeros(10)` (betas).
 
     Args:
         mean_pose: (48,) `mean_mano_params.pkl['mean_pose']` (its wrist part is not used).
@@ -312,7 +313,7 @@ def hand_mean_params(mean_pose: np.ndarray) -> np.ndarray:
     mean_pose = np.asarray(mean_pose, dtype=np.float64).reshape(-1)
     if mean_pose.shape != (48,):
         raise CheckpointError(f"mean_pose must have 48 entries, got shape {mean_pose.shape}")
-    return np.concatenate([[5.0, 0.0, 0.0], [0.0, 0.0, 0.0], mean_pose[3:48], np.zeros(10)]).astype(np.float32)
+    return np.concatenate([DEFAULT_HAND_CAMERA, [0.0, 0.0, 0.0], mean_pose[3:48], np.zeros(10)]).astype(np.float32)
 
 
 def hand_regressor_from_state_dict(sd: Mapping[str, np.ndarray], mean_pose: np.ndarray) -> HandRegressor:
@@ -397,16 +398,11 @@ def body_regressor_from_state_dict(
 # Initialisation (untrained networks)
 # --------------------------------------------------------------------------------------------------
 
-BODY_INIT_CAM = (0.9, 0.0, 0.0)
-"""`init_body_regressor`'s default `init_cam` `[s, tx, ty]`."""
-_HALF_TURN_X = np.diag([1.0, -1.0, -1.0])  # the model's y up -> the image's y down, front to the camera
-
-
 def body_init_pose() -> np.ndarray:
     """The default `init_pose` (144,): SPIN 6D of 24 rotations, the root a half turn about x (the
     model upright in the camera frame, y down, facing the camera), every other joint the identity."""
     rotmats = np.broadcast_to(np.eye(3), (BODY_NUM_JOINTS, 3, 3)).copy()
-    rotmats[0] = _HALF_TURN_X
+    rotmats[0] = UPRIGHT
     return np.concatenate([matrix_to_rot6d(r) for r in rotmats]).astype(np.float32)  # numpy in, numpy out
 
 
@@ -483,7 +479,7 @@ def init_body_regressor(
         init_pose: (144,) 24 joints x SPIN 6D (any shape with 144 entries); None: `body_init_pose()`
             (upright, facing the camera, every joint at rest).
         init_shape: (10,) betas; None: zeros.
-        init_cam: (3,) `[s, tx, ty]`; None: `BODY_INIT_CAM` `[0.9, 0, 0]`.
+        init_cam: (3,) `[s, tx, ty]`; None: `DEFAULT_BODY_CAMERA` `[0.9, 0, 0]`.
         dtype: parameter dtype (the init buffers too).
         zero_init_residual: zero every bottleneck's last BN scale (torchvision's option).
 
@@ -495,7 +491,7 @@ def init_body_regressor(
     """
     init = {"init_pose": _vector(init_pose, body_init_pose(), BODY_POSE_SIZE, "init_pose", dtype),
             "init_shape": _vector(init_shape, np.zeros(10), 10, "init_shape", dtype),
-            "init_cam": _vector(init_cam, BODY_INIT_CAM, 3, "init_cam", dtype)}
+            "init_cam": _vector(init_cam, DEFAULT_BODY_CAMERA, 3, "init_cam", dtype)}
     k_resnet, k_fc1, k_fc2, k_pose, k_shape, k_cam = jax.random.split(key, 6)
     n_in = FEATURE_SIZE + BODY_POSE_SIZE + 10 + 3
     return BodyRegressor(

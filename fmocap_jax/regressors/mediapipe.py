@@ -76,14 +76,12 @@ from jaxtyping import Array, Float
 from ..body import skeleton
 from ..body.body_model import SmplxModel
 from ..body.hand_model import NUM_HAND_BETAS, HandParams
-from ..geometry.camera import UPRIGHT
+from ..geometry.camera import DEFAULT_BODY_CAMERA, DEFAULT_HAND_CAMERA, UPRIGHT
 from ..geometry.rotation import matrix_to_axis_angle
 from .outputs import BodyPrediction, HandPrediction
 
 __all__ = [
-    "BODY_CAMERA_PLACEHOLDER",
     "FINGER_FLEXION_LIMITS",
-    "HAND_CAMERA_PLACEHOLDER",
     "NEUTRAL_ARM_ANGLE",
     "POSE_LANDMARKS",
     "VISIBILITY_THRESHOLD",
@@ -131,10 +129,6 @@ limb bent less than ~15 deg keeps mostly the default twist."""
 FINGER_FLEXION_LIMITS = ((-0.5, 1.9, 0.6), (-0.15, 2.0, 0.35), (-0.15, 1.7, 0.35))
 """(min flexion, max flexion, max |spread|) radians for the knuckle (MCP), middle (PIP) and end
 (DIP) joints of the four fingers; flexion is toward the palm. The thumb's joints are not clamped."""
-BODY_CAMERA_PLACEHOLDER = (0.9, 0.0, 0.0)
-"""The body camera `[s, tx, ty]` the body prediction carries (the pipeline fits the camera)."""
-HAND_CAMERA_PLACEHOLDER = (5.0, 0.0, 0.0)
-"""The hand camera of the hand prediction (`modules.mean_hand_prediction`'s)."""
 
 _SIDES = ("left", "right")
 _HI = jax.lax.Precision.HIGHEST
@@ -393,12 +387,12 @@ def body_prediction_from_world_landmarks(
     """`body_rotmats_from_world_landmarks` as the body module's `BodyPrediction`.
 
     Returns:
-      rotmats (24, 3, 3) (camera frame), betas (10,) zero, camera `BODY_CAMERA_PLACEHOLDER` (the
+      rotmats (24, 3, 3) (camera frame), betas (10,) zero, camera `DEFAULT_BODY_CAMERA` (the
       pipeline fits the body camera to the 2D keypoints).
     """
     rotmats = body_rotmats_from_world_landmarks(model, pose_world, visibility)
     return BodyPrediction(rotmats=rotmats, betas=jnp.zeros(10, rotmats.dtype),
-                          camera=jnp.asarray(BODY_CAMERA_PLACEHOLDER, rotmats.dtype))
+                          camera=jnp.asarray(DEFAULT_BODY_CAMERA, rotmats.dtype))
 
 
 # ----------------------------------------------------------------------------------------------
@@ -485,8 +479,8 @@ def hand_prediction_from_world_landmarks(
     un-flipped left-hand convention, as `PersonPrediction.left_hand` holds it).
 
     Returns:
-      camera `HAND_CAMERA_PLACEHOLDER`, params with 10 zero betas (the regressor's size).
+      camera `DEFAULT_HAND_CAMERA`, params with 10 zero betas (the regressor's size).
     """
     params = hand_params_from_world_landmarks(model, hand_world, side)
     params = params._replace(betas=jnp.zeros(NUM_HAND_BETAS, params.betas.dtype))
-    return HandPrediction(camera=jnp.asarray(HAND_CAMERA_PLACEHOLDER, params.betas.dtype), params=params)
+    return HandPrediction(camera=jnp.asarray(DEFAULT_HAND_CAMERA, params.betas.dtype), params=params)

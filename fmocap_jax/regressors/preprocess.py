@@ -43,12 +43,11 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
-from ..geometry.camera import MIRROR_CAMERA_SIGNS, CropInfo
+from ..geometry.camera import CROP_SIZE, MIRROR_CAMERA_SIGNS, CropInfo
 from ..body.hand_model import HAND_VECTOR_SIZE, MIRROR_AXIS_ANGLE_SIGNS, NUM_HAND_BETAS
 
 __all__ = [
     "BODY_MIN_CROP",
-    "CROP_SIZE",
     "IMAGENET_MEAN",
     "IMAGENET_STD",
     "body_crop",
@@ -61,7 +60,6 @@ __all__ = [
     "unflip_left_hand_output",
 ]
 
-CROP_SIZE = 224
 HAND_MARGIN = 0.3
 BODY_RESCALE = 1.2
 BODY_MIN_CROP = 20

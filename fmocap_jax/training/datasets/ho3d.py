@@ -15,7 +15,8 @@ Facts used (cited from that repository):
   right-handed coordinate system with origin at camera optic center" (README); `project_3D_points`
   (`utils/vis_utils.py`) multiplies by `diag(1, -1, -1)` before applying `camMat` (an OpenCV `K`).
   So our frame (x right, y down, z forward) is `X_ours = diag(1, -1, -1) X_gl`, and the MANO wrist
-  rotation becomes `R_ours = diag(1, -1, -1) R_gl` (a rotation by pi about x, applied on the left).
+  rotation becomes `R_ours = diag(1, -1, -1) R_gl` (a rotation by pi about x, applied on the left;
+  `geometry.camera.UPRIGHT`).
   Units are metres (the zero predictor's mean joint error is reported as 56.87 cm).
 * **Joint order** of `handJoints3D`: MANO's 16 joints (wrist, index1-3, middle1-3, pinky1-3, ring1-3,
   thumb1-3) then the tips thumb, index, middle, ring, pinky (`joint_order.png`, commit fba504b; the
@@ -46,18 +47,17 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from ...errors import DatasetError
+from ...geometry.camera import UPRIGHT
 from ..samples import NUM_HAND_KEYPOINTS, HandSample
 from . import _io
 from .freihand import project_to_pixels, visible_in_image
 from .mano import MANO_POSE_SIZE, mano_pose_to_hand_pose
 
-__all__ = ["HO3D_SPLITS", "HO3D_TO_OPENPOSE", "OPENGL_TO_OPENCV", "Ho3d", "SkippedFrame", "opengl_to_opencv_rotation"]
+__all__ = ["HO3D_SPLITS", "HO3D_TO_OPENPOSE", "Ho3d", "SkippedFrame", "opengl_to_opencv_rotation"]
 
 HO3D_SPLITS = ("train",)
 HO3D_TO_OPENPOSE: tuple[int, ...] = (0, 13, 14, 15, 16, 1, 2, 3, 17, 4, 5, 6, 18, 10, 11, 12, 19, 7, 8, 9, 20)
 """`ours = handJoints3D[HO3D_TO_OPENPOSE]`: HO-3D's (MANO + tips) joint order -> OpenPose hand order."""
-OPENGL_TO_OPENCV = np.diag([1.0, -1.0, -1.0])
-"""HO-3D's OpenGL camera frame (y up, z backward) -> ours (y down, z forward): `X_ours = M X_gl`."""
 _IMAGE_EXTENSIONS = (".jpg", ".png")  # v3, v2
 
 
@@ -79,7 +79,7 @@ def opengl_to_opencv_rotation(axis_angle_gl: np.ndarray) -> np.ndarray:
       (..., 3) float64 radians, the same rotation followed by the change of axes (our camera frame).
     """
     vectors = np.asarray(axis_angle_gl, dtype=np.float64)
-    matrices = OPENGL_TO_OPENCV @ Rotation.from_rotvec(vectors.reshape(-1, 3)).as_matrix()
+    matrices = UPRIGHT @ Rotation.from_rotvec(vectors.reshape(-1, 3)).as_matrix()
     return Rotation.from_matrix(matrices).as_rotvec().reshape(vectors.shape)
 
 
@@ -185,7 +185,7 @@ class Ho3d:
         self.sequences: list[str] = [sequence for sequence, _ in kept]
         count = len(kept)
         joints_gl = np.reshape(joints, (count, NUM_HAND_KEYPOINTS, 3))
-        self._keypoints_3d = (joints_gl @ OPENGL_TO_OPENCV.T)[:, list(HO3D_TO_OPENPOSE)]
+        self._keypoints_3d = (joints_gl @ UPRIGHT.T)[:, list(HO3D_TO_OPENPOSE)]
         self._camera_matrices = np.reshape(cameras, (count, 3, 3))
         poses = np.reshape(poses, (count, MANO_POSE_SIZE))
         self._has_pose = np.isfinite(poses).all(axis=1)

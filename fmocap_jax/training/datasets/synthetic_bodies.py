@@ -45,6 +45,7 @@ import jax
 import numpy as np
 
 from ...body.body_model import SmplxModel, SmplxParams, smplx_forward
+from ...body.hand_model import MIRROR_AXIS_ANGLE_SIGNS
 from ...geometry.camera import CropInfo, body_camera_for_crop, project_body_weak_perspective_3d
 from ...regressors.preprocess import BODY_RESCALE
 from ...geometry.render import render_mesh
@@ -98,8 +99,7 @@ def _body_pose_ranges() -> tuple[np.ndarray, np.ndarray]:
         lo[j], hi[j] = r[:, 0], r[:, 1]
         if name.startswith("left"):
             m = JOINT_NAMES.index(_mirror_name(name)) - 1
-            sign = np.array([1.0, -1.0, -1.0])
-            a, b = sign * r[:, 0], sign * r[:, 1]
+            a, b = MIRROR_AXIS_ANGLE_SIGNS * r[:, 0], MIRROR_AXIS_ANGLE_SIGNS * r[:, 1]
             lo[m], hi[m] = np.minimum(a, b), np.maximum(a, b)
     return lo, hi
 
