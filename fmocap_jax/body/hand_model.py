@@ -43,8 +43,6 @@ from .body_model import SmplxModel, SmplxParams, smplx_forward, smplx_joints
 from ..errors import ModelFileError
 from ..files.safe_pickle import MALFORMED_PICKLE_ERRORS, safe_load_pickle
 
-HAND_SIDES = ("right", "left")
-
 NUM_HAND_BETAS = 10
 """Shape coefficients in FrankMocap's hand vector (the body's first 10 betas)."""
 
@@ -58,8 +56,8 @@ MIRROR_AXIS_ANGLE_SIGNS = np.array([1.0, -1.0, -1.0])
 
 
 def _check_side(side: str) -> str:
-    if side not in HAND_SIDES:
-        raise ValueError(f"side must be one of {HAND_SIDES}, got {side!r}")
+    if side not in skeleton.HAND_ORDER:
+        raise ValueError(f"side must be one of {skeleton.HAND_ORDER}, got {side!r}")
     return side
 
 

@@ -43,6 +43,11 @@ LEFT_WRIST, RIGHT_WRIST = 20, 21
 WRIST_JOINTS = {"left": LEFT_WRIST, "right": RIGHT_WRIST}
 """SMPL-X joint index of each wrist, by side."""
 
+HAND_ORDER = ("left", "right")
+"""The two hands' names, and their order wherever the hands are stacked or listed by position (hand
+`h` of a `(2, ...)` array, of `hands_present`, `hands_used` or a pair of boxes is `HAND_ORDER[h]`).
+SMPL-X's own order: its left hand's joints (25-39) come before its right hand's (40-54)."""
+
 VERTEX_JOINT_NAMES: tuple[str, ...] = (
     "nose", "reye", "leye", "rear", "lear",
     "LBigToe", "LSmallToe", "LHeel", "RBigToe", "RSmallToe", "RHeel",

@@ -32,6 +32,6 @@ from .smoothing import smooth_whole_body as smooth_whole_body
 from .synthetic_clip import synthetic_clip as synthetic_clip
 from .synthetic_clip import SyntheticClip as SyntheticClip
 from .synthetic_clip import wrist_global_error_deg as wrist_global_error_deg
-from .wrist import HAND_ORDER as HAND_ORDER
+from ..body.skeleton import HAND_ORDER as HAND_ORDER
 from .wrist import wrist_global_to_local as wrist_global_to_local
 from .wrist import wrist_local_to_global as wrist_local_to_global

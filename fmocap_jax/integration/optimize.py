@@ -62,7 +62,8 @@ from .objective import (
     mean_reprojection_px,
     safe_sqrt,
 )
-from .wrist import HAND_ORDER, wrist_global_rotmats
+from ..body.skeleton import HAND_ORDER
+from .wrist import wrist_global_rotmats
 
 __all__ = ["FitConfig", "FitResult", "FitVariables", "LM_STEPS", "fit_whole_body", "fit_whole_body_frames",
            "optimize_integration"]

@@ -24,6 +24,7 @@ from jaxtyping import Array, Bool, Float
 
 from ..body import skeleton
 from ..body.body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
+from ..body.skeleton import HAND_ORDER
 from ..geometry.camera import DEFAULT_HAND_CAMERA, CropInfo, crop_to_image, project_body_weak_perspective
 from ..body.hand_model import HandParams
 from ..regressors.outputs import BodyPrediction, HandPrediction
@@ -32,7 +33,7 @@ from .copy_paste import WholeBody
 from .keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
 from .kinematics import keypoints_3d
 from .objective import KeypointObservation
-from .wrist import HAND_ORDER, wrist_global_rotmats
+from .wrist import wrist_global_rotmats
 
 __all__ = ["SyntheticClip", "synthetic_clip", "wrist_global_error_deg"]
 

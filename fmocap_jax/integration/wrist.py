@@ -36,11 +36,8 @@ from ..body import skeleton
 from ..body.body_model import SmplxParams
 from ..geometry.rotation import axis_angle_to_matrix
 
-__all__ = ["HAND_ORDER", "body_rotmats", "wrist_global_rotmats", "wrist_global_to_local", "wrist_local_to_global",
+__all__ = ["body_rotmats", "wrist_global_rotmats", "wrist_global_to_local", "wrist_local_to_global",
            "wrist_parent_global"]
-
-HAND_ORDER = ("left", "right")
-"""The order of the two hands in per-hand arrays (`hands_present`, `hands_used`, ...)."""
 
 _NUM_BODY_ROTMATS = 1 + skeleton.NUM_BODY_JOINTS  # global orientation + 21 body joints
 
@@ -116,4 +113,4 @@ def body_rotmats(params: SmplxParams) -> Float[Array, "22 3 3"]:
 def wrist_global_rotmats(params: SmplxParams) -> Float[Array, "2 3 3"]:
     """Global rotations of the left and right wrists of one body (forward kinematics of the chain)."""
     rotmats = body_rotmats(params)
-    return jnp.stack([wrist_local_to_global(rotmats, rotmats[skeleton.WRIST_JOINTS[s]], s) for s in HAND_ORDER])
+    return jnp.stack([wrist_local_to_global(rotmats, rotmats[skeleton.WRIST_JOINTS[s]], s) for s in skeleton.HAND_ORDER])

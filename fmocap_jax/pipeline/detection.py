@@ -17,6 +17,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..body.skeleton import HAND_ORDER
 from ..integration.keypoints import KeypointSet
 
 __all__ = [
@@ -124,5 +125,5 @@ def detection_from_keypoints(keypoints: np.ndarray, keypoint_set: KeypointSet, i
     if body is None:
         return None
     hands = tuple(hand_box_from_points(kp[keypoint_set.part_mask(f"{side}_hand")], image_shape)
-                  for side in ("left", "right"))
+                  for side in HAND_ORDER)
     return Detection(keypoints=kp, keypoint_set=keypoint_set, body_box=body, hand_boxes=hands)

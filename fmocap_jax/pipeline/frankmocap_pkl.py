@@ -51,11 +51,12 @@ import numpy as np
 
 from ..body import skeleton
 from ..body.body_model import SmplxModel, SmplxParams, smplx_forward
+from ..body.skeleton import HAND_ORDER
 from ..body.spin_joints import default_extra_regressor, load_extra_regressor, spin_joints
 from ..files.atomic_files import atomic_write_bytes
 from ..geometry.camera import CropInfo, body_camera_to_image
 from ..geometry.rotation import matrix_to_axis_angle
-from ..integration.wrist import HAND_ORDER, wrist_global_rotmats
+from ..integration.wrist import wrist_global_rotmats
 from .records import PARAM_FIELDS, FrameRecord
 from .sources import open_source
 

@@ -129,6 +129,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..body.skeleton import HAND_ORDER
 from ..errors import FmocapError
 from ..integration.keypoints import MEDIAPIPE_HOLISTIC
 from .detection import Detection, WorldLandmarks, detection_from_keypoints
@@ -203,7 +204,6 @@ HAND_ROI_SHIFT = 0.9
 """The hand region from the pose: side and centre (`hand_roi_from_pose`), measured on bus.jpg and
 zidane.jpg (the hand landmark model finds the hands it found on Hands' whole-person regions)."""
 """A person's hand search region: the square on its pose landmarks' box, this much larger."""
-_SIDES = ("left", "right")
 _FILL = 0  # the padding of square crops: black, as MediaPipe's own letterboxing
 _NATIVE_NOISE = re.compile(
     rb"[IW]\d{4} [\d:.]+ +\d+ [^\]\s]+:\d+\] "  # absl / glog INFO and WARNING lines
@@ -268,7 +268,7 @@ def assign_hands(hand_points: Sequence[np.ndarray], labels: Sequence[str],
     if len(hand_points) > 2:
         raise ValueError(f"at most 2 hands, got {len(hand_points)}")
     points = [np.asarray(p, np.float64).reshape(NUM_HAND_LANDMARKS, 2) for p in hand_points]
-    label_sides = [_SIDES.index(unmirrored_side(label)) for label in labels]
+    label_sides = [HAND_ORDER.index(unmirrored_side(label)) for label in labels]
     wrists = np.asarray(pose_wrists, np.float64).reshape(2, 2)
     gaps = [np.linalg.norm(wrists - p[0], axis=1) for p in points]  # per hand: (2,) to each wrist
     # Candidates: a side per hand, different sides for two hands.

@@ -46,13 +46,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..body import skeleton
+from ..body.skeleton import HAND_ORDER
 from ..body.body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
 from ..geometry.camera import CROP_SIZE, DEFAULT_BODY_CAMERA, DEFAULT_HAND_CAMERA, UPRIGHT, CropInfo
 from ..geometry.rotation import axis_angle_to_matrix, matrix_to_axis_angle
 from ..body.hand_model import HandParams
 from ..integration.keypoints import KeypointSet
 from ..integration.kinematics import keypoints_3d
-from ..integration.wrist import HAND_ORDER, wrist_global_to_local, wrist_local_to_global
+from ..integration.wrist import wrist_global_to_local, wrist_local_to_global
 from ..regressors.preprocess import body_crop, hand_crop, unflip_left_hand_output
 from ..regressors.outputs import (BodyPrediction, HandPrediction, body_prediction_joints_image,
                                  body_prediction_to_smplx, hand_prediction_from_vector)
@@ -372,7 +373,7 @@ class NetworkRegressors:
                         points = np.concatenate([projected[h], np.ones((21, 1))], axis=1)
                         boxes[h] = hand_box_from_points(points, images[f].shape)
                 modules.append("fast_hand_boxes")
-            for h, side in enumerate(("left", "right")):
+            for h, side in enumerate(HAND_ORDER):
                 if boxes[h] is None:
                     continue
                 crop = hand_crop(images[f], boxes[h], side) if self.hand is not None else None
@@ -393,7 +394,7 @@ class NetworkRegressors:
                 if job_slot == slot:
                     hand_pred[h], present[h] = pred, True
                     hand_crops[h] = None if crop is None else crop[1]
-            for h, side in enumerate(("left", "right")):
+            for h, side in enumerate(HAND_ORDER):
                 if not present[h]:
                     continue
                 hand_world = None if world is None else world[1 + h]

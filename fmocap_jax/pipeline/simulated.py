@@ -27,9 +27,10 @@ import numpy as np
 
 from ..body import skeleton
 from ..body.body_model import SmplxParams
+from ..body.skeleton import HAND_ORDER
 from ..geometry.camera import CropInfo, body_camera_for_crop
 from ..body.hand_model import HandParams
-from ..integration.wrist import HAND_ORDER, wrist_global_rotmats
+from ..integration.wrist import wrist_global_rotmats
 from ..regressors.preprocess import body_crop
 from ..regressors.outputs import BodyPrediction, HandPrediction
 from ..geometry.rotation import axis_angle_to_matrix, matrix_to_axis_angle, perturb_rotations

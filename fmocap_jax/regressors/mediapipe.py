@@ -130,7 +130,6 @@ FINGER_FLEXION_LIMITS = ((-0.5, 1.9, 0.6), (-0.15, 2.0, 0.35), (-0.15, 1.7, 0.35
 """(min flexion, max flexion, max |spread|) radians for the knuckle (MCP), middle (PIP) and end
 (DIP) joints of the four fingers; flexion is toward the palm. The thumb's joints are not clamped."""
 
-_SIDES = ("left", "right")
 _HI = jax.lax.Precision.HIGHEST
 
 
@@ -236,7 +235,7 @@ def _rest_points(model: SmplxModel) -> Float[Array, "76 3"]:
 
 
 def _pairs(template: str, table: dict) -> np.ndarray:
-    return np.array([table[template.format(side)] for side in _SIDES], np.int32)
+    return np.array([table[template.format(side)] for side in skeleton.HAND_ORDER], np.int32)
 
 
 def _pose(name: str) -> np.ndarray:
@@ -429,7 +428,7 @@ def hand_params_from_world_landmarks(
       SMPL-X order (index, middle, pinky, ring, thumb; 1-3 each), offsets from the model's mean hand
       (`full_pose` adds it back); `betas` (model.num_betas,) zero.
     """
-    if side not in _SIDES:
+    if side not in skeleton.HAND_ORDER:
         raise ValueError(f"side must be 'left' or 'right', got {side!r}")
     if hand_world.shape != (21, 3):
         raise ValueError(f"expected hand_world (21, 3) of one hand, got {hand_world.shape}; batch with jax.vmap")

@@ -44,6 +44,7 @@ import cv2
 import numpy as np
 
 from ..geometry.camera import CROP_SIZE, MIRROR_CAMERA_SIGNS, CropInfo
+from ..body.skeleton import HAND_ORDER
 from ..body.hand_model import HAND_VECTOR_SIZE, MIRROR_AXIS_ANGLE_SIGNS, NUM_HAND_BETAS
 
 __all__ = [
@@ -167,7 +168,7 @@ def hand_crop(
         arrays) of the *unmirrored* square (un-flip the network's outputs before using it:
         `unflip_left_hand_output`).
     """
-    if side not in ("right", "left"):
+    if side not in HAND_ORDER:
         raise ValueError(f"side must be 'right' or 'left', got {side!r}")
     cropped = hand_square_crop(_check_image(image_bgr), bbox, CROP_SIZE, add_margin=add_margin)
     if cropped is None:

@@ -26,10 +26,11 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
-__all__ = ["HAND_SIDES", "NUM_HAND_KEYPOINTS", "HandDataset", "HandSample", "check_hand_sample"]
+from ..body.skeleton import HAND_ORDER
+
+__all__ = ["NUM_HAND_KEYPOINTS", "HandDataset", "HandSample", "check_hand_sample"]
 
 NUM_HAND_KEYPOINTS = 21
-HAND_SIDES = ("right", "left")
 
 
 class HandSample(NamedTuple):
@@ -83,8 +84,8 @@ def check_hand_sample(sample: HandSample) -> HandSample:
     if not isinstance(img, np.ndarray) or img.dtype != np.uint8 or img.ndim != 3 or img.shape[2] != 3:
         fail(f"image must be an (H, W, 3) uint8 array, got {getattr(img, 'shape', None)} "
              f"{getattr(img, 'dtype', type(img).__name__)}")
-    if sample.side not in HAND_SIDES:
-        fail(f"side must be one of {HAND_SIDES}, got {sample.side!r}")
+    if sample.side not in HAND_ORDER:
+        fail(f"side must be one of {HAND_ORDER}, got {sample.side!r}")
     shapes: Sequence[tuple[str, np.ndarray | None, tuple[int, ...]]] = (
         ("keypoints_2d", sample.keypoints_2d, (NUM_HAND_KEYPOINTS, 2)),
         ("visible", sample.visible, (NUM_HAND_KEYPOINTS,)),

@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ...body.skeleton import HAND_ORDER
 from ...errors import DatasetError
 from ...evaluation.metrics import OPENPOSE_MIDDLE_MCP, OPENPOSE_MIDDLE_PIP, OPENPOSE_WRIST, RHD_ORDER
 from ..samples import NUM_HAND_KEYPOINTS, HandSample, check_hand_sample
@@ -142,7 +143,7 @@ class Rhd:
         visible_count = {side: np.count_nonzero((self._flag & inside)[:, start:start + NUM_HAND_KEYPOINTS], axis=1)
                          for side, start in _SIDE_START.items()}
         if hands == "all":
-            self.entries = [(row, side) for row in range(len(ids)) for side in ("left", "right")
+            self.entries = [(row, side) for row in range(len(ids)) for side in HAND_ORDER
                             if visible_count[side][row] >= min_visible]
         elif hands == "most_visible":
             self.entries = [(row, "left" if visible_count["left"][row] > visible_count["right"][row] else "right")

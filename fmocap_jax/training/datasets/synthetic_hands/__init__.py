@@ -80,7 +80,8 @@ import numpy as np
 
 from ....body.body_model import SmplxModel
 from ....body.hand_model import HandModel, make_hand_model
-from ...samples import HAND_SIDES, NUM_HAND_KEYPOINTS, HandSample
+from ....body.skeleton import HAND_ORDER
+from ...samples import NUM_HAND_KEYPOINTS, HandSample
 from .._io import dataset_index
 
 from .config import (_MAX_SCENE_DRAWS, BACKGROUND_KINDS, DATASET_NAME, ORIENTATION_MODES, SKIN_TONES_BGR,
@@ -189,8 +190,8 @@ class SyntheticHands:
         if int(image_size) != image_size or image_size < 8:
             raise ValueError(f"image_size must be an integer >= 8, got {image_size!r}")
         sides = tuple(sides)
-        if not sides or any(side not in HAND_SIDES for side in sides):
-            raise ValueError(f"sides must name some of {HAND_SIDES}, got {sides!r}")
+        if not sides or any(side not in HAND_ORDER for side in sides):
+            raise ValueError(f"sides must name some of {HAND_ORDER}, got {sides!r}")
         if not isinstance(config, SyntheticHandConfig):
             raise TypeError(f"config must be a SyntheticHandConfig, got {type(config).__name__}")
         if int(cache_size) != cache_size or cache_size < 0:
