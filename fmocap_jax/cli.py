@@ -4,16 +4,95 @@ Exit codes: 0 done; 2 bad input or an unwritable output (one line on stderr); 3 
 run finished and wrote its results but an optional output failed (the render: one line on stderr,
 recorded in `summary.json`); 130 stopped by Ctrl-C (one line; `fmocap run` keeps its finished
 frames for `--resume`).
+
+`fmocap run`, `live`, `view` and `demo` keep JAX's persistent compilation cache (`compile_cache`):
+a program compiled by one run is loaded, not compiled, by the next.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
 import sys
+import tempfile
 import warnings
+from collections.abc import Iterator
 from pathlib import Path
 
 from .errors import FmocapError
+from .files.cache_folder import cache_root
+
+COMPILE_CACHE_OFF_ENV = "FMOCAP_NO_COMPILE_CACHE"
+"""Set to anything but empty or `0`, it turns the compile cache off as `--no-compile-cache` does."""
+CACHE_MIN_COMPILE_S = 0.0
+"""`jax_persistent_cache_min_compile_time_secs`: every program is kept, however fast it compiles.
+JAX's default (1 s) leaves out the small programs (array conversions, eager operations, ~0.05-0.3 s
+each on 2 cores), some 60 of them in a photo's run: a few seconds that a second run would spend
+compiling them again, against a few milliseconds to load each (see README, "Compile cache")."""
+CACHE_MIN_ENTRY_BYTES = 0
+"""`jax_persistent_cache_min_entry_size_bytes`: no entry is too small to keep (the same reason)."""
+_CACHE_OPTIONS = ("jax_enable_compilation_cache", "jax_compilation_cache_dir",
+                  "jax_persistent_cache_min_compile_time_secs", "jax_persistent_cache_min_entry_size_bytes")
+
+
+def compile_cache_folder() -> Path:
+    """Where the compile cache lives: the folder JAX is already given (`JAX_COMPILATION_CACHE_DIR`
+    or `jax_compilation_cache_dir`), else `xla/` in the project's cache folder (`$FMOCAP_CACHE`,
+    else `~/.cache/fmocap_jax`), beside the embedded model."""
+    import jax
+
+    given = jax.config.jax_compilation_cache_dir
+    return Path(given) if given else cache_root() / "xla"
+
+
+def _unwritable(folder: Path) -> str | None:
+    """Why `folder` cannot hold the cache (it is created if missing), or None where it can."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".write_check_"):
+            pass
+    except OSError as err:
+        return err.strerror or type(err).__name__
+    return None
+
+
+@contextlib.contextmanager
+def compile_cache(enabled: bool) -> Iterator[Path | None]:
+    """JAX's persistent compilation cache on (`compile_cache_folder`) or off for the block, the
+    process's previous settings restored after it.
+
+    Off where `enabled` is false, where `FMOCAP_NO_COMPILE_CACHE` is set, or where the folder
+    cannot be created or written (one warning; the command goes on uncached). Thresholds:
+    `CACHE_MIN_COMPILE_S` and `CACHE_MIN_ENTRY_BYTES`, unless their `JAX_PERSISTENT_CACHE_*`
+    environment variables set them. Yields the folder in use, or None (off).
+    """
+    import jax
+    from jax.experimental.compilation_cache import compilation_cache as jax_cache
+
+    before = {name: getattr(jax.config, name) for name in _CACHE_OPTIONS}
+    folder = None
+    if enabled and os.environ.get(COMPILE_CACHE_OFF_ENV, "") in ("", "0"):
+        folder = compile_cache_folder()
+        problem = _unwritable(folder)
+        if problem is not None:
+            warnings.warn(f"the compile cache {folder} cannot be written ({problem}): running without it, so "
+                          "every program compiles again (--no-compile-cache silences this)", stacklevel=3)
+            folder = None
+    jax.config.update("jax_enable_compilation_cache", folder is not None)
+    if folder is not None:
+        jax.config.update("jax_compilation_cache_dir", str(folder))
+        for name, value in (("jax_persistent_cache_min_compile_time_secs", CACHE_MIN_COMPILE_S),
+                            ("jax_persistent_cache_min_entry_size_bytes", CACHE_MIN_ENTRY_BYTES)):
+            if name.upper() not in os.environ:
+                jax.config.update(name, value)
+    jax_cache.reset_cache()  # JAX opens its cache once per process: make it take these settings
+    try:
+        yield folder
+    finally:
+        for name, value in before.items():
+            jax.config.update(name, value)
+        jax_cache.reset_cache()
 
 
 def _make_model(args: argparse.Namespace) -> None:
@@ -52,6 +131,12 @@ def _add_model_arguments(parser: argparse.ArgumentParser, without_weights: str) 
     parser.add_argument("--hand-checkpoint", type=Path, default=None,
                         help=f"FrankMocap's pose_shape_best.pth or our converted .npz (default: {without_weights})")
     parser.add_argument("--hand-mean", type=Path, default=None, help="mean_mano_params.pkl (for a .pth hand checkpoint)")
+
+
+def _add_compile_cache_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--no-compile-cache", action="store_true",
+                        help="compile every program afresh, keeping none (default: kept in $FMOCAP_CACHE/xla, "
+                             f"else ~/.cache/fmocap_jax/xla; also {COMPILE_CACHE_OFF_ENV}=1)")
 
 
 def _live(args: argparse.Namespace) -> int:
@@ -121,6 +206,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--frames", type=int, default=48, help="length of the synthetic clip (default 48)")
     demo.add_argument("--no-real-photo", action="store_true",
                       help="skip the real photo (scikit-image's astronaut through MediaPipe and the fit)")
+    _add_compile_cache_argument(demo)
     demo.set_defaults(func=_demo)
 
     run = sub.add_parser("run", help="motion capture: images or a video in, whole-body SMPL-X motion out")
@@ -155,6 +241,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--hand-pose-dims", type=int, default=6,
                      help="finger coordinates fitted per hand in optimize mode (0..45, default 6)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_compile_cache_argument(run)
     run.set_defaults(func=_run)
 
     live = sub.add_parser("live", help="live capture from a camera or a stream, shown in the browser")
@@ -171,6 +258,7 @@ def build_parser() -> argparse.ArgumentParser:
     live.add_argument("--max-people", type=int, default=None, help="at most this many people per frame")
     live.add_argument("--max-frames", type=int, default=None, metavar="N", help="stop after N processed frames")
     _add_model_arguments(live, "MediaPipe's 3D landmarks")
+    _add_compile_cache_argument(live)
     live.set_defaults(func=_live)
 
     view = sub.add_parser("view", help="a finished run (fmocap run or live --record) in the browser, in 3D over time")
@@ -178,6 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
     view.add_argument("--port", type=int, default=8080, help="the page's port (default 8080; the next free one if taken)")
     view.add_argument("--smplx-model", type=Path, default=None,
                       help="the SMPL-X model the run used (default: the embedded synthetic model)")
+    _add_compile_cache_argument(view)
     view.set_defaults(func=_view)
 
     convert = sub.add_parser("convert-checkpoint",
@@ -202,7 +291,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with warnings.catch_warnings():  # a skipped frame or file: one line, like the errors
             warnings.showwarning = _show_warning
-            code = args.func(args)
+            caching = (compile_cache(not args.no_compile_cache) if hasattr(args, "no_compile_cache")
+                       else contextlib.nullcontext())
+            with caching:
+                code = args.func(args)
     except (FmocapError, OSError) as err:  # bad input or an unwritable output: one line
         print(f"fmocap: error: {err}", file=sys.stderr)
         return 2

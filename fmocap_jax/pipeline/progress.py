@@ -13,6 +13,12 @@ program), so its time says nothing of the speed to come. Until a second step is 
 how long the first took instead; the time left is the steps left over that rate, given only when
 the stage's size is known.
 
+While XLA compiles a program (not where it loads one from the persistent compilation cache), the
+line says so: `compiling, first run only; cached for the next` where the cache keeps it, plain
+`compiling` where it does not (`--no-compile-cache`, or a program under the cache's minimum
+compile time). Compiles are seen through `jax.monitoring` (`CompileCount` counts them too); the
+note appears when the step's first compile ends (the line is redrawn then) and lasts for the step.
+
 `InterruptGuard` makes Ctrl-C reliable: Python raises `KeyboardInterrupt` wherever the interpreter
 happens to be, and where that is a callback whose exceptions are ignored (JAX's garbage-collection
 callback, `Exception ignored in: _xla_gc_callback`, or a `__del__`) the interrupt used to vanish
@@ -30,17 +36,27 @@ import signal
 import sys
 import threading
 import time
-from collections import deque
+import weakref
+from collections import Counter, deque
 from collections.abc import Callable
 from typing import TextIO
 
-__all__ = ["block_interrupts_in_this_thread", "LOG_EVERY_S", "RECENT_STEPS", "InterruptGuard", "RunProgress", "duration_text", "stage_line"]
+__all__ = ["block_interrupts_in_this_thread", "CompileCount", "COMPILING_CACHED", "LOG_EVERY_S", "RECENT_STEPS",
+           "InterruptGuard", "RunProgress", "compile_cache_keeps", "duration_text", "stage_line"]
 
 LOG_EVERY_S = 15.0
 """Longest gap between two progress lines of a stage when stderr is not a terminal."""
 RECENT_STEPS = 4
 """Steps (chunks of frames, tracks, rendered frames) the rate is measured over."""
 _BAR_WIDTH = 24
+COMPILING_CACHED = "compiling, first run only; cached for the next"
+"""What a line adds while a program compiles that the persistent compilation cache keeps."""
+COMPILING = "compiling"
+"""... and while one compiles that it does not keep (the cache off, or a program under its minimum)."""
+_BACKEND_COMPILE_EVENT = "/jax/core/compile/backend_compile_duration"
+"""`jax.monitoring` duration of one program's build: compiled, or loaded from the persistent cache."""
+_CACHE_HIT_EVENT = "/jax/compilation_cache/cache_hits"
+"""`jax.monitoring` event within a build that loads the program from the persistent cache."""
 
 
 def duration_text(seconds: float) -> str:
@@ -87,6 +103,83 @@ def stage_line(stage: str, unit: str, done: int, total: int | None, rate: tuple[
         left = (total - done) / per_second
         line += f", about {duration_text(left)} left" if left >= 1 else ", under 1 s left"
     return line
+
+
+def compile_cache_keeps(compile_seconds: float) -> bool:
+    """Whether JAX's persistent compilation cache, as configured now, keeps a program that took
+    `compile_seconds` to compile (on, with a folder, and over its minimum compile time)."""
+    import jax
+
+    return bool(jax.config.jax_enable_compilation_cache and jax.config.jax_compilation_cache_dir
+                and compile_seconds >= jax.config.jax_persistent_cache_min_compile_time_secs)
+
+
+_watchers: "weakref.WeakSet" = weakref.WeakSet()
+"""The live `CompileCount`s and running `RunProgress` stages told of every program built."""
+_thread_hit = threading.local()
+_listening = threading.Lock()
+_installed = False
+
+
+def _on_event(event: str, **_) -> None:
+    if event == _CACHE_HIT_EVENT:
+        _thread_hit.value = True  # the build under way in this thread loads, not compiles
+
+
+def _on_duration(event: str, seconds: float, **kwargs) -> None:
+    if event != _BACKEND_COMPILE_EVENT:
+        return
+    loaded, _thread_hit.value = getattr(_thread_hit, "value", False), False
+    for watcher in list(_watchers):
+        watcher._program_built(str(kwargs.get("fun_name", "?")), seconds, loaded)
+
+
+def _watch(watcher) -> None:
+    """Tell `watcher._program_built(name, seconds, loaded)` of every program built from now on
+    (until it is garbage or `_unwatch`ed); JAX's listeners are installed once per process."""
+    global _installed
+    with _listening:
+        if not _installed:
+            import jax.monitoring
+
+            jax.monitoring.register_event_listener(_on_event)
+            jax.monitoring.register_event_duration_secs_listener(_on_duration)
+            _installed = True
+        _watchers.add(watcher)
+
+
+def _unwatch(watcher) -> None:
+    with _listening:
+        _watchers.discard(watcher)
+
+
+class CompileCount:
+    """The XLA programs this process builds inside the block (every thread): a work count.
+
+    Attributes:
+      compiled: programs XLA compiled, by function name (`Counter`).
+      loaded: programs loaded from the persistent compilation cache instead, by function name.
+      compile_seconds: the compiles' total wall time.
+    """
+
+    def __init__(self):
+        self.compiled: Counter[str] = Counter()
+        self.loaded: Counter[str] = Counter()
+        self.compile_seconds = 0.0
+
+    def __enter__(self) -> "CompileCount":
+        _watch(self)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        _unwatch(self)
+
+    def _program_built(self, name: str, seconds: float, loaded: bool) -> None:
+        if loaded:
+            self.loaded[name] += 1
+        else:
+            self.compiled[name] += 1
+            self.compile_seconds += seconds
 
 
 def _in_swallowing_callback(frame) -> bool:
@@ -164,6 +257,8 @@ class RunProgress:
         self.clock = clock
         self.stage: str | None = None
         self._line_open = False
+        self.compiling: str | None = None
+        """The note of a compile in the current step (`COMPILING_CACHED` or `COMPILING`), or None."""
 
     # --- a stage ------------------------------------------------------------------------------
 
@@ -180,6 +275,9 @@ class RunProgress:
         self.done, self.start, self.first_step = start, start, None
         self._recent: deque[tuple[float, int]] = deque(maxlen=RECENT_STEPS + 1)
         self._next_tenth = max(total // 10, 1) if total else 0
+        self.compiling = None
+        if self.enabled:
+            _watch(self)
         if self.tty:
             self._show(stage_line(stage, unit, start, total, None, None))
         elif self.enabled:
@@ -192,6 +290,7 @@ class RunProgress:
         if self.first_step is None and done > self.start:
             self.first_step = (self.first_name, now - self.started)
         self.done = done
+        self.compiling = None
         self._recent.append((now, done))
         if self.tty:
             self._show(self._line())
@@ -215,6 +314,20 @@ class RunProgress:
         elif self.enabled:
             self._print(line)
         self.stage = None
+        _unwatch(self)
+
+    def _program_built(self, name: str, seconds: float, loaded: bool) -> None:
+        """A program was built (`_watch`): a compile, once per step, is said at once."""
+        if loaded or self.stage is None or self.compiling == COMPILING_CACHED:
+            return
+        note = COMPILING_CACHED if compile_cache_keeps(seconds) else COMPILING
+        if note == self.compiling:
+            return
+        self.compiling = note
+        if self.tty:
+            self._show(self._line())
+        else:
+            self._print(f"{self.stage}: {note}")
 
     def close(self) -> None:
         """End the terminal's line (after the last stage, or on the way out of an error)."""
@@ -235,8 +348,9 @@ class RunProgress:
         return recent[-1][1] - recent[0][1], recent[-1][0] - recent[0][0]
 
     def _line(self) -> str:
-        return stage_line(self.stage, self.unit, self.done, self.total, self.rate(), self.first_step,
+        line = stage_line(self.stage, self.unit, self.done, self.total, self.rate(), self.first_step,
                           compact=self.tty)
+        return f"{line}, {self.compiling}" if self.compiling else line
 
     def _due(self, now: float) -> bool:
         """Whether a non-terminal line is due: the first step, each tenth, the end, or a long gap."""
