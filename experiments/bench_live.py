@@ -53,7 +53,7 @@ def main() -> None:
 
     from fmocap_jax.pipeline.run import RunOptions
     from fmocap_jax.viewer.capture import NewestFrame
-    from fmocap_jax.viewer.live import LiveLoop, _Page
+    from fmocap_jax.viewer.live import LiveLoop, LivePage
     from fmocap_jax.viewer.server import start_server
 
     tmp = Path(tempfile.mkdtemp(prefix="bench_live_"))
@@ -67,14 +67,14 @@ def main() -> None:
         try:
             if not args.no_server:
                 server, port = start_server(8765)
-                loop._page = _Page(server, capture.image_size)
+                loop.page = LivePage(server, capture.image_size)
             warm = loop.warm_up(capture.first)
             stats = loop.run()
         finally:
             capture.close()
             loop.close()
         n = max(stats.processed, 1)
-        seconds = {**loop.seconds, **(loop._page.seconds if loop._page is not None else {})}
+        seconds = {**loop.seconds, **(loop.page.seconds if loop.page is not None else {})}
         ms = {k: round(1000 * v / n, 1) for k, v in seconds.items() if k != "decode"}
         parts = np.median(np.array(stats.latency_parts_s[1:] or [(0.0,) * 4]), axis=0) * 1000
         latency_parts = dict(zip(("waiting_for_detector", "detect", "waiting_after_detect", "rest"),

@@ -20,8 +20,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
 
@@ -31,7 +33,7 @@ import numpy as np
 
 from ..files.atomic_files import atomic_write, atomic_write_json
 from ..body.body_model import SmplxModel, SmplxParams, smplx_forward, smplx_joints
-from ..geometry.camera import UPRIGHT as _UPRIGHT, CropInfo, body_camera_for_crop, body_camera_to_image
+from ..geometry.camera import UPRIGHT, CropInfo, body_camera_for_crop, body_camera_to_image
 from ..integration.copy_paste import WholeBody
 from ..integration.keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
 from ..integration.smoothing import smooth_whole_body
@@ -43,7 +45,8 @@ from .progress import RunProgress
 from .records import PARAM_FIELDS, FrameRecord, read_frame_record, record_path
 from .tracking import link_tracks
 
-__all__ = ["DEFAULT_FPS", "RunOutputs", "finalize_run", "people_image_vertices", "read_track"]
+__all__ = ["DEFAULT_FPS", "OutputOptions", "RunFacts", "RunOutputs", "finalize_run", "image_vertices", "in_batches",
+           "people_image_vertices", "read_track"]
 
 DEFAULT_FPS = 30.0
 """Frame rate assumed for image folders (BVH frame time, rendered video)."""
@@ -65,8 +68,10 @@ def _detections(record: FrameRecord, keypoint_set: KeypointSet) -> list[Detectio
             for p in range(record.num_people)]
 
 
-def _image_vertices(model: SmplxModel, params: SmplxParams, camera, scale, top_left):
-    """Vertices (V, 3) of one person in image pixels (+ depth)."""
+def image_vertices(model: SmplxModel, params: SmplxParams, camera, scale, top_left):
+    """Vertices (V, 3) of one person in the image frame: x right, y down, pixels; z depth in pixels
+    (larger = farther), from its SMPL-X parameters, body camera `[s, tx, ty]` and crop
+    (`camera.body_camera_to_image`)."""
     return body_camera_to_image(smplx_forward(model, params).vertices, camera, CropInfo(scale, top_left))
 
 
@@ -81,7 +86,7 @@ def _image_joints(model: SmplxModel, params: SmplxParams, camera, scale, top_lef
 
 
 _PER_FRAME = {fn: jax.jit(jax.vmap(fn, in_axes=(None, 0, 0, 0, 0)))
-              for fn in (_image_vertices, _model_vertices, _image_joints)}
+              for fn in (image_vertices, _model_vertices, _image_joints)}
 
 
 def people_image_vertices(model: SmplxModel, arrays: dict[str, np.ndarray]) -> list[np.ndarray]:
@@ -90,13 +95,17 @@ def people_image_vertices(model: SmplxModel, arrays: dict[str, np.ndarray]) -> l
     people = len(arrays["camera"])
     if not people:
         return []
-    _, out = next(_in_batches(_image_vertices, model, arrays, batch=1 << (people - 1).bit_length()))
+    _, out = next(in_batches(image_vertices, model, arrays, batch=1 << (people - 1).bit_length()))
     return list(out)
 
 
-def _in_batches(fn, model, arrays: dict[str, np.ndarray], rows: np.ndarray | None = None, batch: int = _BATCH):
-    """`fn` (one of `_PER_FRAME`'s) over the frames `rows` of a track (default: all), in fixed
-    batches of `batch` (so one program serves every track); yields `(rows of the batch, output)`."""
+def in_batches(fn, model, arrays: dict[str, np.ndarray], rows: np.ndarray | None = None, batch: int = _BATCH):
+    """`fn` over the rows `rows` (default: all) of a track's or a frame's arrays (a record's or a
+    track's fields: the SMPL-X parameters, `camera`, `crop_scale`, `crop_top_left`), jitted and
+    vmapped over fixed batches of `batch` rows (the last padded with its last row, so one program
+    serves every track); yields `(rows of the batch, fn's output for them)`.
+
+    `fn`: `image_vertices` (the output (n, V, 3)), or this module's `_model_vertices` or `_image_joints`."""
     rows = np.arange(len(arrays["camera"])) if rows is None else np.asarray(rows)
     for s in range(0, len(rows), batch):
         chunk = rows[s:s + batch]
@@ -144,7 +153,7 @@ def _smoothed(track: dict[str, np.ndarray], frames: np.ndarray) -> dict[str, np.
 def _upright_params(track: dict[str, np.ndarray]) -> SmplxParams:
     """The track's parameters with the global orientation turned from the image frame (y down) to
     the model frame (y up), for BVH."""
-    rot = jax.vmap(lambda aa: _UPRIGHT @ axis_angle_to_matrix(aa))(jnp.asarray(track["global_orient"]))
+    rot = jax.vmap(lambda aa: UPRIGHT @ axis_angle_to_matrix(aa))(jnp.asarray(track["global_orient"]))
     fields = {f: track[f] for f in PARAM_FIELDS}
     fields["global_orient"] = np.asarray(jax.vmap(matrix_to_axis_angle)(rot), np.float32)
     return SmplxParams(**fields)
@@ -166,6 +175,80 @@ def read_track(path) -> dict[str, np.ndarray]:
         return {k: data[k] for k in data.files}
 
 
+@dataclasses.dataclass(frozen=True)
+class OutputOptions:
+    """Which outputs a run writes besides each track's motion (`run.RunOptions.output_options`)."""
+
+    exports: tuple[str, ...] = ()
+    """A subset of `obj`, `glb`, `bvh`, `pkl` (the module docstring)."""
+    smooth: bool = False
+    """Smooth each track over time (`_smoothed`)."""
+    render: str | None = None
+    """None, `mp4` or `png`."""
+    side_view: bool = True
+    """With `render`: a side view beside each frame."""
+    render_keypoints: bool = False
+    """With `render`: each person's detected keypoints and fitted joints drawn over the frame too."""
+    extra_joint_regressor: Path | None = None
+    """FrankMocap's `J_regressor_extra_smplx.npy` for the pkl's 49 joints; None: our approximation
+    (`body.spin_joints.default_extra_regressor`)."""
+
+
+@dataclasses.dataclass(frozen=True)
+class RunFacts:
+    """How a run was made: what `summary.json` says of it besides its frames and tracks, and where
+    its input is (rendered from again; the pickles name its images)."""
+
+    input_path: Path | str
+    """The input (an image, a folder of images or a video); `fmocap live`: the camera or stream."""
+    mode: str
+    """The integration that ran: `copy-paste` or `optimize`."""
+    detector: str
+    """`openpose`, `mediapipe` or `none`."""
+    keypoint_set: KeypointSet | None
+    """The records' keypoints; None: there are none (people then join tracks in area order)."""
+    fps: float | None = None
+    """The source's frame rate (the BVH's frame time, the rendered video's rate); None: `DEFAULT_FPS`."""
+    modules: dict[str, str] = dataclasses.field(default_factory=dict)
+    """What predicted the bodies and the hands (`run.module_sources`)."""
+    source: dict = dataclasses.field(default_factory=dict)
+    """What the input held (`kind`, for a video the frames expected and decoded)."""
+    detector_counts: dict[str, int] = dataclasses.field(default_factory=dict)
+    """What the detector left out (MediaPipe's `people_rejected` and `hands_dropped`); {} if nothing
+    is counted."""
+    notes: tuple[str, ...] = ()
+    """What the user was told about the run, one line each."""
+    write_times: dict[int, float] = dataclasses.field(default_factory=dict)
+    """Each frame's record-writing seconds by frame index (the summary's `timings_s["write"]`, None
+    for a frame missing here)."""
+
+    @property
+    def frame_rate(self) -> float:
+        """`fps`, or `DEFAULT_FPS` where it is unknown (image folders)."""
+        return self.fps or DEFAULT_FPS
+
+
+class Track(NamedTuple):
+    """One person over the frames of its track."""
+
+    arrays: dict[str, np.ndarray]
+    """The records' per-person fields (`records.FrameRecord.arrays`) with leading axis T, the track's
+    frames in order; smoothed over time when asked."""
+    joints_image: np.ndarray
+    """(T, 127, 3) the SMPL-X joints in the image frame (pixels, z depth in pixels)."""
+
+
+class RunTracks(NamedTuple):
+    """A run's records and its people linked into tracks (`_write_tracks`)."""
+
+    records: list[FrameRecord]
+    """Every frame's record, in frame order."""
+    of_person: dict[tuple[int, int], tuple[int, int]]
+    """`(frame, person)` -> `(track id, row in the track)`."""
+    tracks: dict[int, Track]
+    """Track id -> the track, in increasing id order."""
+
+
 class RunOutputs(NamedTuple):
     """What `finalize_run` made."""
 
@@ -176,120 +259,42 @@ class RunOutputs(NamedTuple):
     """Outputs that failed while the others were written, one line each (`render: ...`)."""
 
 
-def finalize_run(out: Path, model: SmplxModel, input_path: Path, options, mode: str,
-                 keypoint_set: KeypointSet | None, notes: list[str], source_fps: float | None, *,
-                 progress: RunProgress | None = None, write_times: dict[int, float] | None = None,
-                 source_info: dict | None = None, modules: dict | None = None,
-                 detector_counts: dict | None = None) -> RunOutputs:
+def finalize_run(out: Path, model: SmplxModel, facts: RunFacts, outputs: OutputOptions = OutputOptions(),
+                 progress: RunProgress | None = None) -> RunOutputs:
     """Build every output of a run from its records (see the module docstring).
 
     Args:
+      out: the run folder, its records (`frames/`) finished.
+      model: the body model the records were fitted with.
+      facts: how the run was made (the summary's entries, the input to render from).
+      outputs: which outputs besides the motion.
       progress: reports the stages `export` (tracks), `meshes`, `pkl` and `render` (frames), and
         checks for Ctrl-C at each step; None: silent.
-      write_times: each frame's record-writing seconds by frame index (`timings_s["write"]` in the
-        summary; None where unknown).
-      source_info: what the input held (the summary's `source`).
-      modules: what predicted the bodies and hands (the summary's `modules`, `run.module_sources`).
-      detector_counts: what the detector left out (the summary's `detector_counts`; MediaPipe's
-        `people_rejected` and `hands_dropped`), {} if nothing is counted.
     Returns:
       The files, the stages' seconds and the failed outputs (a failed render is recorded, not raised;
       Ctrl-C is raised after the summary records an interrupted render).
     """
     progress = progress or RunProgress(enabled=False)
-    write_times = write_times or {}
     started = time.perf_counter()
-    records = _records(out)
-    fps = source_fps or DEFAULT_FPS
-    kset = keypoint_set or OPENPOSE_BODY25_HANDS
-    track_ids = link_tracks([_detections(r, kset) for r in records],
-                            image_sizes=[r.meta["image_size"] for r in records]) if keypoint_set is not None else \
-        [list(range(r.num_people)) for r in records]  # no keypoints: people in area order
-    members: dict[int, list[tuple[int, int]]] = defaultdict(list)
-    for f, ids in enumerate(track_ids):
-        for p, t in enumerate(ids):
-            members[t].append((f, p))
-    written: list[Path] = []
-    (out / "tracks").mkdir(exist_ok=True)
-    track_of_person: dict[tuple[int, int], tuple[int, int]] = {}
-    tracks_summary, track_data = [], {}
-    progress.begin("export", len(members), "tracks", first_step="first track",
-                   detail=", ".join(["motion", *(k for k in ("bvh", "obj", "glb", "pkl") if k in options.exports)]))
-    for n, t in enumerate(sorted(members)):
-        rows = members[t]
-        frames = np.array([f for f, _ in rows])
-        track = {k: np.stack([records[f].arrays[k][p] for f, p in rows]) for k in records[0].arrays}
-        if options.smooth and len(rows) > 1:
-            track = _smoothed(track, frames)
-        joints = np.concatenate([out for _, out in _in_batches(_image_joints, model, track)])
-        track_data[t] = (track, joints)
-        for i, (f, p) in enumerate(rows):
-            track_of_person[(f, p)] = (t, i)
-        path = out / "tracks" / f"track_{t:03d}.npz"
-        payload = {k: v for k, v in track.items() if k not in ("hand_boxes",)}
-        payload.update(frame_index=np.array([records[f].meta["index"] for f in frames]),
-                       frame_name=np.array([records[f].meta["name"] for f in frames]),
-                       joints_image=joints[..., :2].astype(np.float32), smoothed=np.array(bool(options.smooth)),
-                       keypoint_set=np.array(kset.name), fps=np.array(fps))
-
-        def write_npz(tmp, payload=payload):
-            with open(tmp, "wb") as fh:
-                np.savez(fh, **payload)
-
-        atomic_write(path, write_npz)
-        files = {"motion": path.name}
-        written.append(path)
-        if "bvh" in options.exports:
-            from ..body.bvh import write_bvh
-
-            bvh = out / "tracks" / f"track_{t:03d}.bvh"
-            write_bvh(bvh, model, _upright_params(track), fps, _root_translation(track, joints))
-            files["bvh"] = bvh.name
-            written.append(bvh)
-        tracks_summary.append({"id": t, "first_frame": int(records[frames[0]].meta["index"]),
-                               "last_frame": int(records[frames[-1]].meta["index"]), "num_frames": len(rows),
-                               "files": files})
-        progress.advance(n + 1)
-    progress.end()
-
-    mesh_kinds = [k for k in ("obj", "glb") if k in options.exports]
+    tracks, tracks_summary, written = _write_tracks(out, model, _records(out), facts, outputs, progress)
+    mesh_kinds = [k for k in ("obj", "glb") if k in outputs.exports]
     if mesh_kinds:
-        written += _meshes(out, model, records, track_of_person, track_data, mesh_kinds, progress)
-    if "pkl" in options.exports:
-        progress.begin("pkl", len(records), "frames")
-        people = _people_fields(track_of_person, track_data)
-        written += write_frankmocap_pickles(out, model, input_path, records, people, options.extra_joint_regressor,
-                                            on_frame=progress.advance)
-        progress.advance(len(records))
-        progress.end()
-
-    summary = {
-        "input": str(input_path), "source": source_info or {}, "mode": mode, "detector": options.detector,
-        "modules": modules or {}, "detector_counts": detector_counts or {},
-        "keypoint_set": None if keypoint_set is None else keypoint_set.name, "smoothed": bool(options.smooth),
-        "notes": notes, "num_frames": len(records),
-        "frames": [], "tracks": tracks_summary,
-    }
-    for f, record in enumerate(records):
-        entry = {k: record.meta[k] for k in ("index", "name", "image_size", "problem", "people_skipped", "timings_s")}
-        write_s = write_times.get(record.meta["index"])
-        entry["timings_s"] = {**entry["timings_s"], "write": None if write_s is None else round(write_s, 5)}
-        entry["people"] = [dict(person, track_id=track_of_person[(f, p)][0])
-                           for p, person in enumerate(record.meta["people"])]
-        summary["frames"].append(entry)
+        written += _meshes(out, model, tracks, mesh_kinds, progress)
+    if "pkl" in outputs.exports:
+        written += _pickles(out, model, facts.input_path, tracks, outputs.extra_joint_regressor, progress)
+    summary = _summary(tracks, tracks_summary, facts, outputs)
     atomic_write_json(out / "summary.json", summary)  # before the render: whatever it does, this stays
     written.append(out / "summary.json")
     seconds = {"export": time.perf_counter() - started}
     problems: list[str] = []
-    if options.render:
+    if outputs.render:
         started = time.perf_counter()
 
         def record_render(entry: dict) -> None:
             summary["render"] = entry
             atomic_write_json(out / "summary.json", summary)
 
-        entry, files = _render(out, model, input_path, options, records, track_of_person, track_data, fps,
-                               progress, record_render, keypoint_set=keypoint_set)
+        entry, files = _render(out, model, tracks, facts, outputs, progress, record_render)
         written += files
         if entry["problem"] is not None:
             problems.append(f"render: {entry['problem']}")
@@ -297,29 +302,126 @@ def finalize_run(out: Path, model: SmplxModel, input_path: Path, options, mode: 
     return RunOutputs(written, seconds, problems)
 
 
-def _people_fields(track_of_person, track_data) -> dict[tuple[int, int], dict[str, np.ndarray]]:
-    """`(frame, person)` -> that person's row of its track (views, no copies)."""
-    return {fp: {k: v[i] for k, v in track_data[t][0].items()} for fp, (t, i) in track_of_person.items()}
+def _linked(records: list[FrameRecord], keypoint_set: KeypointSet | None) -> dict[int, list[tuple[int, int]]]:
+    """Track id -> its `(frame, person)`s in frame order: people linked across frames by their
+    keypoints (`tracking.link_tracks`); without keypoints, each frame's people in area order."""
+    if keypoint_set is not None:
+        track_ids = link_tracks([_detections(r, keypoint_set) for r in records],
+                                image_sizes=[r.meta["image_size"] for r in records])
+    else:
+        track_ids = [list(range(r.num_people)) for r in records]
+    members: dict[int, list[tuple[int, int]]] = defaultdict(list)
+    for f, ids in enumerate(track_ids):
+        for p, t in enumerate(ids):
+            members[t].append((f, p))
+    return members
 
 
-def _meshes(out, model, records, track_of_person, track_data, mesh_kinds, progress: RunProgress) -> list[Path]:
+def _write_tracks(out: Path, model: SmplxModel, records: list[FrameRecord], facts: RunFacts, outputs: OutputOptions,
+                  progress: RunProgress) -> tuple[RunTracks, list[dict], list[Path]]:
+    """Per track, `tracks/track_{id:03d}.npz` (the motion, smoothed when asked) and with `bvh` its
+    BVH. Returns the tracks, their `summary.json` entries and the files written."""
+    members = _linked(records, facts.keypoint_set)
+    keypoint_set_name = (facts.keypoint_set or OPENPOSE_BODY25_HANDS).name
+    written: list[Path] = []
+    (out / "tracks").mkdir(exist_ok=True)
+    of_person: dict[tuple[int, int], tuple[int, int]] = {}
+    tracks_summary, tracks = [], {}
+    progress.begin("export", len(members), "tracks", first_step="first track",
+                   detail=", ".join(["motion", *(k for k in ("bvh", "obj", "glb", "pkl") if k in outputs.exports)]))
+    for n, t in enumerate(sorted(members)):
+        rows = members[t]
+        frames = np.array([f for f, _ in rows])
+        arrays = {k: np.stack([records[f].arrays[k][p] for f, p in rows]) for k in records[0].arrays}
+        if outputs.smooth and len(rows) > 1:
+            arrays = _smoothed(arrays, frames)
+        joints = np.concatenate([j for _, j in in_batches(_image_joints, model, arrays)])
+        tracks[t] = Track(arrays, joints)
+        for i, (f, p) in enumerate(rows):
+            of_person[(f, p)] = (t, i)
+        path = out / "tracks" / f"track_{t:03d}.npz"
+        payload = {k: v for k, v in arrays.items() if k not in ("hand_boxes",)}
+        payload.update(frame_index=np.array([records[f].meta["index"] for f in frames]),
+                       frame_name=np.array([records[f].meta["name"] for f in frames]),
+                       joints_image=joints[..., :2].astype(np.float32), smoothed=np.array(bool(outputs.smooth)),
+                       keypoint_set=np.array(keypoint_set_name), fps=np.array(facts.frame_rate))
+        _write_npz(path, payload)
+        files = {"motion": path.name}
+        written.append(path)
+        if "bvh" in outputs.exports:
+            from ..body.bvh import write_bvh
+
+            bvh = out / "tracks" / f"track_{t:03d}.bvh"
+            write_bvh(bvh, model, _upright_params(arrays), facts.frame_rate, _root_translation(arrays, joints))
+            files["bvh"] = bvh.name
+            written.append(bvh)
+        tracks_summary.append({"id": t, "first_frame": int(records[frames[0]].meta["index"]),
+                               "last_frame": int(records[frames[-1]].meta["index"]), "num_frames": len(rows),
+                               "files": files})
+        progress.advance(n + 1)
+    progress.end()
+    return RunTracks(records, of_person, tracks), tracks_summary, written
+
+
+def _write_npz(path: Path, payload: dict[str, np.ndarray]) -> None:
+    """`np.savez` of `payload` to `path`, atomically."""
+    def write(tmp):
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **payload)
+
+    atomic_write(path, write)
+
+
+def _summary(tracks: RunTracks, tracks_summary: list[dict], facts: RunFacts, outputs: OutputOptions) -> dict:
+    """`summary.json`'s content (its `render` entry comes with the render)."""
+    frames = []
+    for f, record in enumerate(tracks.records):
+        entry = {k: record.meta[k] for k in ("index", "name", "image_size", "problem", "people_skipped", "timings_s")}
+        write_s = facts.write_times.get(record.meta["index"])
+        entry["timings_s"] = {**entry["timings_s"], "write": None if write_s is None else round(write_s, 5)}
+        entry["people"] = [dict(person, track_id=tracks.of_person[(f, p)][0])
+                           for p, person in enumerate(record.meta["people"])]
+        frames.append(entry)
+    return {
+        "input": str(facts.input_path), "source": facts.source, "mode": facts.mode, "detector": facts.detector,
+        "modules": facts.modules, "detector_counts": facts.detector_counts,
+        "keypoint_set": None if facts.keypoint_set is None else facts.keypoint_set.name,
+        "smoothed": bool(outputs.smooth), "notes": list(facts.notes), "num_frames": len(tracks.records),
+        "frames": frames, "tracks": tracks_summary,
+    }
+
+
+def _pickles(out: Path, model: SmplxModel, input_path, tracks: RunTracks, extra_joint_regressor: Path | None,
+             progress: RunProgress) -> list[Path]:
+    """`--export pkl`: FrankMocap's per-frame pickles (`frankmocap_pkl.write_frankmocap_pickles`)."""
+    progress.begin("pkl", len(tracks.records), "frames")
+    people = {fp: {k: v[i] for k, v in tracks.tracks[t].arrays.items()}  # each person's row of its track (views)
+              for fp, (t, i) in tracks.of_person.items()}
+    written = write_frankmocap_pickles(out, model, input_path, tracks.records, people, extra_joint_regressor,
+                                       on_frame=progress.advance)
+    progress.advance(len(tracks.records))
+    progress.end()
+    return written
+
+
+def _meshes(out: Path, model: SmplxModel, tracks: RunTracks, mesh_kinds: list[str], progress: RunProgress) -> list[Path]:
     """`--export obj,glb`: one mesh per frame and person, computed a batch of frames at a time
     (memory stays bounded)."""
     faces = np.asarray(model.faces)
     written = []
     (out / "meshes").mkdir(exist_ok=True)
     frame_of = defaultdict(dict)  # track -> row -> frame
-    for (f, _), (t, i) in track_of_person.items():
+    for (f, _), (t, i) in tracks.of_person.items():
         frame_of[t][i] = f
-    progress.begin("meshes", len(track_of_person), "meshes", first_step="first batch", detail=", ".join(mesh_kinds))
+    progress.begin("meshes", len(tracks.of_person), "meshes", first_step="first batch", detail=", ".join(mesh_kinds))
     done = 0
-    for t, (track, joints) in track_data.items():
-        upright = {**track, **_upright_params(track)._asdict()}
-        translation = _root_translation(track, joints)
-        for rows, verts in _in_batches(_model_vertices, model, upright):
+    for t, track in tracks.tracks.items():
+        upright = {**track.arrays, **_upright_params(track.arrays)._asdict()}
+        translation = _root_translation(track.arrays, track.joints_image)
+        for rows, verts in in_batches(_model_vertices, model, upright):
             for i, v in zip(rows, verts):
                 for kind in mesh_kinds:
-                    path = out / "meshes" / f"{records[frame_of[t][i]].meta['name']}_track{t:03d}.{kind}"
+                    path = out / "meshes" / f"{tracks.records[frame_of[t][i]].meta['name']}_track{t:03d}.{kind}"
                     (write_obj if kind == "obj" else write_glb)(path, v + translation[i], faces)
                     written.append(path)
             done += len(rows)
@@ -333,13 +435,13 @@ def _one_line(err: BaseException) -> str:
     return f"{type(err).__name__}: {text}" if text else type(err).__name__
 
 
-def _render(out, model, input_path, options, records, track_of_person, track_data, fps, progress: RunProgress,
-            record_render, keypoint_set: KeypointSet | None = None) -> tuple[dict, list[Path]]:
+def _render(out: Path, model: SmplxModel, tracks: RunTracks, facts: RunFacts, outputs: OutputOptions,
+            progress: RunProgress, record_render: Callable[[dict], None]) -> tuple[dict, list[Path]]:
     """`--render`: the meshes over each frame and a side view (a second pass over the input).
 
-    With `options.render_keypoints` (`--render-keypoints`), each person's detected keypoints and
+    With `outputs.render_keypoints` (`--render-keypoints`), each person's detected keypoints and
     fitted joints (the track's image joints) are drawn over the frame too (`overlay.draw_keypoints`),
-    in `keypoint_set`'s terms; None: the known set with the records' number of keypoints.
+    in `facts.keypoint_set`'s terms; None: the known set with the records' number of keypoints.
 
     Each PNG has its frame's size; an MP4 has the first frame's, other sizes letterboxed into it
     (`overlay.FrameWriter`). A failure (anything but Ctrl-C) ends the render, not the run.
@@ -354,41 +456,43 @@ def _render(out, model, input_path, options, records, track_of_person, track_dat
     from .sources import open_source
 
     faces = np.asarray(model.faces)
+    records = tracks.records
     kset = None
-    if getattr(options, "render_keypoints", False) and records:
+    if outputs.render_keypoints and records:
         from ..integration.keypoints import MEDIAPIPE_HOLISTIC
 
         count = records[0].arrays["keypoints"].shape[-2]
-        kset = keypoint_set or next((s for s in (OPENPOSE_BODY25_HANDS, MEDIAPIPE_HOLISTIC)
-                                     if s.num_keypoints == count), None)
-    target = out / ("render.mp4" if options.render == "mp4" else "render")
-    entry = {"kind": options.render, "path": target.name, "frames": 0, "problem": None}
+        kset = facts.keypoint_set or next((s for s in (OPENPOSE_BODY25_HANDS, MEDIAPIPE_HOLISTIC)
+                                           if s.num_keypoints == count), None)
+    target = out / ("render.mp4" if outputs.render == "mp4" else "render")
+    entry = {"kind": outputs.render, "path": target.name, "frames": 0, "problem": None}
     drawable = sum(1 for r in records if r.meta["image_size"] is not None)
     writer = None
 
     def finish(problem: str | None) -> None:
         if writer is not None:
             entry["frames"] = writer.count
-            if options.render == "mp4" and writer.frame_shape is not None:
+            if outputs.render == "mp4" and writer.frame_shape is not None:
                 entry.update(size=list(writer.frame_shape[:2]), letterboxed=writer.letterboxed)
         entry["problem"] = problem
 
     try:  # from the start line on, a Ctrl-C is recorded in the summary
         progress.begin("render", drawable, "frames", first_step="first frame", detail=target.name)
-        with FrameWriter(target, fps, options.render) as writer:
-            for frame in open_source(input_path).frames():
+        with FrameWriter(target, facts.frame_rate, outputs.render) as writer:
+            for frame in open_source(facts.input_path).frames():
                 if frame.index >= len(records):
                     break
                 if frame.image is None:
                     continue
                 meshes, points = [], []
                 for p in range(records[frame.index].num_people):
-                    t, i = track_of_person[(frame.index, p)]
-                    (_, verts), = _in_batches(_image_vertices, model, track_data[t][0], [i], batch=1)
+                    t, i = tracks.of_person[(frame.index, p)]
+                    track = tracks.tracks[t]
+                    (_, verts), = in_batches(image_vertices, model, track.arrays, [i], batch=1)
                     meshes.append((verts[0], faces))
                     if kset is not None:
-                        points.append((track_data[t][0]["keypoints"][i], track_data[t][1][i, :, :2]))
-                writer.write(overlay_frame(frame.image, meshes, side_view=options.side_view,
+                        points.append((track.arrays["keypoints"][i], track.joints_image[i, :, :2]))
+                writer.write(overlay_frame(frame.image, meshes, side_view=outputs.side_view,
                                            keypoints=points, keypoint_set=kset))
                 progress.advance(writer.count)
     except KeyboardInterrupt:
@@ -402,5 +506,5 @@ def _render(out, model, input_path, options, records, track_of_person, track_dat
         finish(None)
         progress.end(target.name)
     record_render(entry)
-    written = [target] if entry["problem"] is None or options.render == "png" else []
+    written = [target] if entry["problem"] is None or outputs.render == "png" else []
     return entry, written

@@ -35,34 +35,38 @@ import os
 import sys
 import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
 from ..files.atomic_files import atomic_write_json
 from ..body.body_model import SmplxModel, SmplxParams, load_smplx
+from ..body.skeleton import HAND_ORDER
 from ..errors import FmocapError
-from ..geometry.camera import body_camera_for_crop
+from ..geometry.camera import CropInfo, body_camera_for_crop
+from ..integration.copy_paste import WholeBody
 from ..integration.keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
 from ..integration.optimize import FitConfig
 from .ahead import DetectedChunk, detected_chunks
 from .detection import Detection
+from .exports import OutputOptions, RunFacts, finalize_run
 from .integrate import IntegrationResult, fit_weights, integrate_people, observation_of, robust_schedule
 from .modules import NetworkRegressors, PersonPrediction
 from .progress import InterruptGuard, RunProgress
 from .records import PARAM_FIELDS, FrameRecord, ModuleOutputs, read_frame_record, record_path, write_frame_record
 from .sources import Frame, open_source
 
-__all__ = ["MODES", "DETECTORS", "EXPORTS", "RunOptions", "RunReport", "check_out_dir", "fit_chunk",
-           "load_regressors", "module_sources", "resolve_detector", "run_pipeline", "write_records"]
+__all__ = ["MODES", "DETECTORS", "EXPORTS", "STAGES", "ChunkFit", "FitCarry", "RunOptions", "RunPlan", "RunReport",
+           "StageSeconds", "check_out_dir", "fit_chunk", "load_regressors", "module_sources", "plan_run", "poor_fit",
+           "print_notes", "resolve_detector", "run_pipeline", "write_records"]
 
 MODES = ("copy-paste", "optimize")
 DETECTORS = ("auto", "openpose", "mediapipe", "none")
 DEFAULT_DETECTION_CONFIDENCE = 0.3
 """MediaPipe's person-detection threshold by default (zidane.jpg's man on the right scores 0.38)."""
 EXPORTS = ("obj", "glb", "bvh", "pkl")
-STAGES = ("decode", "detect", "regress", "integrate", "write")
 UNTRAINED_NOTE = ("no {what} weights given: the {what} module is untrained, so each person starts from the "
                   "mean pose and is fitted to the keypoints (paper section 3.4)")
 LANDMARK_NOTE = ("no {what} weights given: MediaPipe's 3D landmarks stand in for the {what} module "
@@ -73,6 +77,27 @@ flagged in `summary.json` (`poor_fit`) and warned about once per run."""
 WRITE_TIMES = "write_s.json"
 """`DIR/frames/write_s.json`: each frame's record-writing seconds by frame index (a record cannot
 hold the time it takes to write itself); `summary.json` gives them as `timings_s["write"]`."""
+
+
+class StageSeconds(NamedTuple):
+    """Wall time of each per-frame stage, seconds (the fields are `STAGES`)."""
+
+    decode: float = 0.0
+    detect: float = 0.0
+    regress: float = 0.0
+    integrate: float = 0.0
+    write: float = 0.0
+
+    def plus(self, other: StageSeconds) -> StageSeconds:
+        """Stage by stage, `self + other`."""
+        return StageSeconds(*(a + b for a, b in zip(self, other)))
+
+    def minus(self, other: StageSeconds) -> StageSeconds:
+        """Stage by stage, `self - other`."""
+        return StageSeconds(*(a - b for a, b in zip(self, other)))
+
+
+STAGES = StageSeconds._fields
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,6 +173,11 @@ class RunOptions:
             raise FmocapError(f"--chunk must be at least 1, got {self.chunk}")
         if not 0 <= self.hand_pose_dims <= 45:
             raise FmocapError(f"--hand-pose-dims must be in 0..45, got {self.hand_pose_dims}")
+
+    def output_options(self) -> OutputOptions:
+        """Which outputs the run writes besides each track's motion (`exports.finalize_run`)."""
+        return OutputOptions(exports=self.exports, smooth=self.smooth, render=self.render, side_view=self.side_view,
+                             render_keypoints=self.render_keypoints, extra_joint_regressor=self.extra_joint_regressor)
 
     def fingerprint(self, input_path: Path) -> dict:
         """The options that decide the per-frame records (a resumed run must match them)."""
@@ -235,15 +265,26 @@ def load_regressors(options: RunOptions, model: SmplxModel) -> NetworkRegressors
                              landmarks=options.detector == "mediapipe")
 
 
-def _make_detector(options: RunOptions, num_frames: int | None, video: bool, detector_counts: dict) -> tuple[Callable[[Frame], list[Detection] | None], KeypointSet | None, Callable[[], None]]:
-    """`(detect(frame) -> detections or None (no keypoints for it), keypoint set, close)`; MediaPipe's
-    `close` puts its counts (`people_rejected`: mostly unseen people left out; `hands_dropped`:
-    hands that belonged to nobody) into `detector_counts`."""
+class RunDetector(NamedTuple):
+    """The detector a run uses (`_make_detector`)."""
+
+    detect: Callable[[Frame], list[Detection] | None]
+    """A frame's detections, or None where it has no keypoints (no OpenPose file for it)."""
+    keypoint_set: KeypointSet | None
+    """What its detections' keypoints are; None: there are none (`--detector none`)."""
+    close: Callable[[], dict[str, int]]
+    """Close it; returns what it left out (MediaPipe's `people_rejected`: mostly unseen people;
+    `hands_dropped`: hands that belonged to nobody), {} where nothing is counted."""
+
+
+def _make_detector(options: RunOptions, num_frames: int | None, video: bool) -> RunDetector:
+    """The detector `options.detector` names (not `auto`: `resolve_detector` first); `--detector
+    none` gives each frame one detection, the whole image, without keypoints."""
     if options.detector == "openpose":
         from .openpose import OpenPoseFolder
 
         folder = OpenPoseFolder(options.keypoints, num_frames)
-        return (lambda f: folder.detections(f.index, f.name, f.image.shape)), OPENPOSE_BODY25_HANDS, lambda: None
+        return RunDetector(lambda f: folder.detections(f.index, f.name, f.image.shape), OPENPOSE_BODY25_HANDS, dict)
     if options.detector == "mediapipe":
         from ..integration.keypoints import MEDIAPIPE_HOLISTIC
         from .mediapipe_detector import MediaPipeDetector
@@ -251,18 +292,19 @@ def _make_detector(options: RunOptions, num_frames: int | None, video: bool, det
         detector = MediaPipeDetector(static_image_mode=not video, max_people=options.max_people,
                                      min_detection_confidence=options.detection_confidence)
 
-        def close() -> None:
-            detector_counts.update(people_rejected=detector.people_rejected, hands_dropped=detector.hands_dropped)
+        def close() -> dict[str, int]:
+            counts = {"people_rejected": detector.people_rejected, "hands_dropped": detector.hands_dropped}
             detector.close()
+            return counts
 
-        return (lambda f: detector(f.image)), MEDIAPIPE_HOLISTIC, close
+        return RunDetector(lambda f: detector(f.image), MEDIAPIPE_HOLISTIC, close)
     k = OPENPOSE_BODY25_HANDS.num_keypoints
 
     def whole_image(f: Frame) -> list[Detection]:
         h, w = f.image.shape[:2]
         return [Detection(np.zeros((k, 3)), OPENPOSE_BODY25_HANDS, np.array([0.0, 0.0, w, h]), (None, None))]
 
-    return whole_image, None, lambda: None
+    return RunDetector(whole_image, None, dict)
 
 
 def module_sources(regressors) -> dict[str, str]:
@@ -273,6 +315,52 @@ def module_sources(regressors) -> dict[str, str]:
     hands = getattr(regressors, "hand_source", None)
     return {"body": body or ("frankmocap_network" if regressors.body_trained else "mean_pose"),
             "hands": hands or ("frankmocap_network" if regressors.hand_trained else "mean_hand")}
+
+
+class RunPlan(NamedTuple):
+    """How a run regresses and integrates, decided once from its options, its modules and its
+    detector (`plan_run`); `fmocap run` and `fmocap live` alike."""
+
+    mode: str
+    """`copy-paste` or `optimize`: the options' mode, except that copy-and-paste without body
+    weights (which would paste the mean pose) becomes `optimize`."""
+    keypoint_set: KeypointSet | None
+    """The detections' keypoints; None: there are none (`--detector none`)."""
+    config: FitConfig | None
+    """The optimisation's settings, its weights and robust schedule following what predicts the
+    bodies and hands (`integrate.fit_weights`, `integrate.robust_schedule`); None without keypoints."""
+    modules: dict[str, str]
+    """What predicts the bodies and the hands (`module_sources`)."""
+    notes: tuple[str, ...]
+    """What the user is told about the plan, one line each (untrained or stand-in modules, the mode
+    switch): printed as `fmocap: note: ...`, kept in `summary.json`."""
+
+
+def plan_run(options: RunOptions, regressors, keypoint_set: KeypointSet | None) -> RunPlan:
+    """The plan of a run with `options`, `regressors` (`module_sources` reads what they are) and a
+    detector giving `keypoint_set` (None: none)."""
+    modules = module_sources(regressors)
+    notes = []
+    for what, key, mean in (("body regressor", "body", "mean_pose"), ("hand regressor", "hands", "mean_hand")):
+        if modules[key] == mean:
+            notes.append(UNTRAINED_NOTE.format(what=what))
+        elif modules[key] == "mediapipe_landmarks":
+            notes.append(LANDMARK_NOTE.format(what=what))
+    mode = options.mode
+    if mode == "copy-paste" and modules["body"] == "mean_pose":
+        mode = "optimize"
+        notes.append("--mode copy-paste without body weights would paste the mean pose: fitting instead (optimize)")
+    config = None
+    if keypoint_set is not None:
+        config = FitConfig(weights=fit_weights(modules["body"], modules["hands"]), keypoints=keypoint_set,
+                           hand_pose_dims=options.hand_pose_dims, robust_schedule=robust_schedule(modules["body"]))
+    return RunPlan(mode, keypoint_set, config, modules, tuple(notes))
+
+
+def print_notes(notes: Sequence[str]) -> None:
+    """Each note to stderr as `fmocap: note: ...`."""
+    for note in notes:
+        print(f"fmocap: note: {note}", file=sys.stderr)
 
 
 def check_out_dir(out: Path, fingerprint: dict, resume: bool) -> None:
@@ -317,6 +405,27 @@ def _box_list(box: np.ndarray | None) -> list[float] | None:
     return None if box is None else [round(float(v), 3) for v in box]
 
 
+class FramesFitted(NamedTuple):
+    """What the per-frame stages of a run did (`_fit_frames`)."""
+
+    frames: int
+    """Frames processed by this run (after those resumed)."""
+    people: int
+    """People fitted in them."""
+    seconds: StageSeconds
+    """Wall time per stage over these frames."""
+    wall_s: float
+    """Wall time of the per-frame stages (decoding and detection overlap the rest, `ahead.py`)."""
+    first_chunk_frames: int
+    """The first chunk's frames (which compile the programs)."""
+    first_chunk_s: float
+    """Wall time from the start to the first chunk's records written."""
+    later_seconds: StageSeconds
+    """The stages' seconds after the first chunk (all of `seconds` when there was none)."""
+    write_times: dict[int, float]
+    """Each finished frame's record-writing seconds by frame index, earlier runs' included."""
+
+
 def run_pipeline(
     input_path: str | os.PathLike,
     out_dir: str | os.PathLike,
@@ -345,101 +454,116 @@ def run_pipeline(
     input_path, out = Path(input_path), Path(out_dir)
     source = open_source(input_path)
     model = load_smplx(options.smplx_model) if model is None else model
-    if options.extra_joint_regressor is not None:  # a bad file fails now, not after the frames
-        from ..body.spin_joints import load_extra_regressor
-
-        load_extra_regressor(options.extra_joint_regressor, model.num_vertices)
-    if regressors is None:
-        regressors = load_regressors(options, model)
-    detector_counts: dict[str, int] = {}
-    detect, keypoint_set, close_detector = _make_detector(options, source.num_frames, source.kind == "video",
-                                                          detector_counts)
-    sources = module_sources(regressors)
-    notes = []
-    for what, key, mean in (("body regressor", "body", "mean_pose"), ("hand regressor", "hands", "mean_hand")):
-        if sources[key] == mean:
-            notes.append(UNTRAINED_NOTE.format(what=what))
-        elif sources[key] == "mediapipe_landmarks":
-            notes.append(LANDMARK_NOTE.format(what=what))
-    mode = options.mode
-    if mode == "copy-paste" and sources["body"] == "mean_pose":
-        mode = "optimize"
-        notes.append("--mode copy-paste without body weights would paste the mean pose: fitting instead (optimize)")
-    config = None
-    if keypoint_set is not None:
-        config = FitConfig(weights=fit_weights(sources["body"], sources["hands"]), keypoints=keypoint_set,
-                           hand_pose_dims=options.hand_pose_dims, robust_schedule=robust_schedule(sources["body"]))
-    for note in notes:
-        print(f"fmocap: note: {note}", file=sys.stderr)
-
-    fingerprint = options.fingerprint(input_path)
-    out.mkdir(parents=True, exist_ok=True)
-    check_out_dir(out, fingerprint, options.resume)
-    atomic_write_json(out / "run.json", fingerprint)
-    start = _done_prefix(out, options.chunk) if options.resume else 0
-
-    seconds = dict.fromkeys(STAGES, 0.0)
-    write_times = _read_write_times(out) if options.resume else {}
-    processed, first_chunk, run_s = 0, (0, 0.0), 0.0
-    later_s = dict.fromkeys(STAGES, 0.0)  # the stages' seconds after the first chunk
-    k = (keypoint_set or OPENPOSE_BODY25_HANDS).num_keypoints
-    # over this run's frames: people fitted, poor fits warned about, the last frame's fits of followed people
-    state = {"people": 0, "poor_fits": 0, "fits": {}}
+    _check_extra_joint_regressor(options, model)
+    regressors = load_regressors(options, model) if regressors is None else regressors
+    detector = _make_detector(options, source.num_frames, source.kind == "video")
+    plan = plan_run(options, regressors, detector.keypoint_set)
+    print_notes(plan.notes)
+    start = _open_out_dir(out, options, input_path)
     with InterruptGuard() as guard:
         progress = RunProgress(options.progress, check=guard.check)
         try:
             try:
-                progress.begin("frames", source.num_frames, "frames", first_step="first chunk", start=start,
-                               detail=(f"resumed at frame {start}; " if start else "") + f"chunks of {options.chunk}")
-                started = time.perf_counter()
-                for detected in detected_chunks(source.frames(start), detect, options.chunk, options.max_people):
-                    seconds["decode"] += detected.decode_s
-                    seconds["detect"] += detected.detect_s
-                    records = fit_chunk(detected, model, mode, config, regressors, k, seconds, state, progress)
-                    write_times.update(write_records(out, records, seconds))
-                    atomic_write_json(out / "frames" / WRITE_TIMES,
-                                      {str(i): round(v, 6) for i, v in sorted(write_times.items())})
-                    if not processed:
-                        first_chunk = (len(detected.frames), time.perf_counter() - started)
-                        later_s = {stage: -s for stage, s in seconds.items()}
-                    processed += len(detected.frames)
-                    progress.advance(start + processed)
-                run_s = time.perf_counter() - started
-                later_s = {stage: s + later_s[stage] for stage, s in seconds.items()}
-                progress.end()
+                fitted = _fit_frames(source.frames(start), start, source.num_frames, detector, model=model,
+                                     regressors=regressors, plan=plan, options=options, out=out, progress=progress)
             finally:
-                close_detector()
-            source_info = {"kind": source.kind}
-            if source.kind == "video":
-                source_info.update(frames_expected=source.num_frames, frames_decoded=start + processed)
-                short = short_video_note(source.num_frames, start + processed)
-                if short is not None:
-                    progress.close()
-                    warnings.warn(short, stacklevel=2)
-                    notes.append(short)
-
-            from .exports import finalize_run
-
-            if not state["people"] and processed:
-                progress.close()
-                nobody = (f"nobody was found in any of the {processed} frames"
-                          + (f" (MediaPipe at --detection-confidence {options.detection_confidence}: a lower "
-                             "value such as 0.3 finds more people)" if options.detector == "mediapipe" else ""))
-                warnings.warn(nobody, stacklevel=2)
-                notes.append(nobody)
-            outputs = finalize_run(out, model, input_path, options, mode, keypoint_set, notes, source.fps,
-                                   progress=progress, write_times=write_times, source_info=source_info,
-                                   modules=sources, detector_counts=detector_counts)
+                detector_counts = detector.close()
+            source_info = _source_info(source, start + fitted.frames)
+            notes = plan.notes + _after_the_frames(source, start + fitted.frames, fitted, options, progress)
+            facts = RunFacts(input_path=input_path, mode=plan.mode, detector=options.detector,
+                             keypoint_set=plan.keypoint_set, fps=source.fps, modules=plan.modules, source=source_info,
+                             detector_counts=detector_counts, notes=notes, write_times=fitted.write_times)
+            outputs = finalize_run(out, model, facts, options.output_options(), progress)
         finally:
             progress.close()
-    rate = processed / run_s if run_s > 0 else 0.0
-    later_frames = processed - first_chunk[0]
-    later_time = max(run_s - first_chunk[1], *(sum(later_s[stage] for stage in side) for side in
-                                               (("decode", "detect"), ("regress", "integrate", "write"))))
-    return RunReport(out_dir=out, num_frames=start + processed, frames_resumed=start, seconds=seconds,
-                     output_seconds=outputs.seconds, frames_per_second=rate,
-                     steady_frames_per_second=later_frames / later_time if later_frames and later_time > 0 else rate,
-                     written=outputs.written, notes=notes, problems=outputs.problems, source=source_info)
+    rate, steady = _frame_rates(fitted)
+    return RunReport(out_dir=out, num_frames=start + fitted.frames, frames_resumed=start,
+                     seconds=fitted.seconds._asdict(), output_seconds=outputs.seconds, frames_per_second=rate,
+                     steady_frames_per_second=steady, written=outputs.written, notes=list(notes),
+                     problems=outputs.problems, source=source_info)
+
+
+def _check_extra_joint_regressor(options: RunOptions, model: SmplxModel) -> None:
+    """Load `--extra-joint-regressor` once, so that a bad file fails now, not after the frames."""
+    if options.extra_joint_regressor is not None:
+        from ..body.spin_joints import load_extra_regressor
+
+        load_extra_regressor(options.extra_joint_regressor, model.num_vertices)
+
+
+def _open_out_dir(out: Path, options: RunOptions, input_path: Path) -> int:
+    """Create the run folder, refuse it where `check_out_dir` does, write its `run.json`; returns
+    the frame to start at (after the finished chunks with `--resume`, else 0)."""
+    fingerprint = options.fingerprint(input_path)
+    out.mkdir(parents=True, exist_ok=True)
+    check_out_dir(out, fingerprint, options.resume)
+    atomic_write_json(out / "run.json", fingerprint)
+    return _done_prefix(out, options.chunk) if options.resume else 0
+
+
+def _fit_frames(frames: Iterable[Frame], start: int, num_frames: int | None, detector: RunDetector, *,
+                model: SmplxModel, regressors, plan: RunPlan, options: RunOptions, out: Path,
+                progress: RunProgress) -> FramesFitted:
+    """Decode, detect (a chunk ahead, `ahead.py`), regress, integrate and write the records of
+    `frames` (the source's from `start`, of `num_frames` or an unknown count), chunk by chunk."""
+    seconds = StageSeconds()
+    at_first_chunk = None  # the stages' seconds when the first chunk was written
+    write_times = _read_write_times(out) if options.resume else {}
+    processed, first_chunk = 0, (0, 0.0)
+    carry = FitCarry()
+    progress.begin("frames", num_frames, "frames", first_step="first chunk", start=start,
+                   detail=(f"resumed at frame {start}; " if start else "") + f"chunks of {options.chunk}")
+    started = time.perf_counter()
+    for detected in detected_chunks(frames, detector.detect, options.chunk, options.max_people):
+        fit = fit_chunk(detected, model, regressors, plan, carry, progress)
+        carry = fit.carry
+        chunk_write_times = write_records(out, fit.records)
+        seconds = seconds.plus(fit.seconds._replace(write=sum(chunk_write_times.values())))
+        write_times.update(chunk_write_times)
+        atomic_write_json(out / "frames" / WRITE_TIMES, {str(i): round(v, 6) for i, v in sorted(write_times.items())})
+        if not processed:
+            first_chunk, at_first_chunk = (len(detected.frames), time.perf_counter() - started), seconds
+        processed += len(detected.frames)
+        progress.advance(start + processed)
+    wall_s = time.perf_counter() - started
+    progress.end()
+    later = seconds if at_first_chunk is None else seconds.minus(at_first_chunk)
+    return FramesFitted(processed, carry.people, seconds, wall_s, *first_chunk, later, write_times)
+
+
+def _source_info(source, frames_decoded: int) -> dict:
+    """What the input held (`RunReport.source`)."""
+    if source.kind != "video":
+        return {"kind": source.kind}
+    return {"kind": source.kind, "frames_expected": source.num_frames, "frames_decoded": frames_decoded}
+
+
+def _after_the_frames(source, frames_decoded: int, fitted: FramesFitted, options: RunOptions,
+                      progress: RunProgress) -> tuple[str, ...]:
+    """The warnings once the frames are done, each also a note of the run: a video that ended
+    before its container's count, and nobody found in any frame."""
+    found = []
+    if source.kind == "video":
+        found.append(short_video_note(source.num_frames, frames_decoded))
+    if not fitted.people and fitted.frames:
+        found.append(f"nobody was found in any of the {fitted.frames} frames"
+                     + (f" (MediaPipe at --detection-confidence {options.detection_confidence}: a lower "
+                        "value such as 0.3 finds more people)" if options.detector == "mediapipe" else ""))
+    notes = tuple(note for note in found if note is not None)
+    for note in notes:
+        progress.close()
+        warnings.warn(note, stacklevel=3)
+    return notes
+
+
+def _frame_rates(fitted: FramesFitted) -> tuple[float, float]:
+    """`RunReport`'s `frames_per_second` and `steady_frames_per_second`."""
+    rate = fitted.frames / fitted.wall_s if fitted.wall_s > 0 else 0.0
+    later_frames = fitted.frames - fitted.first_chunk_frames
+    later = fitted.later_seconds
+    later_time = max(fitted.wall_s - fitted.first_chunk_s, later.decode + later.detect,
+                     later.regress + later.integrate + later.write)
+    return rate, (later_frames / later_time if later_frames and later_time > 0 else rate)
 
 
 def poor_fit(reproj_px: float | None, body_box) -> bool:
@@ -447,20 +571,50 @@ def poor_fit(reproj_px: float | None, body_box) -> bool:
     return reproj_px is not None and reproj_px > POOR_FIT_SHARE * max(float(body_box[3]), 1.0)
 
 
-def _fit_frame_by_frame(model, people, observations, config, num_frames: int,
-                        fits: dict) -> tuple[list[IntegrationResult], list[bool]]:
+@dataclasses.dataclass(frozen=True)
+class FitCarry:
+    """What fitting one chunk hands to the next (`fit_chunk`): counts over the run so far and the
+    followed people's warm starts."""
+
+    people: int = 0
+    """People fitted so far."""
+    poor_fits: int = 0
+    """Of them, those whose fit is poor (`poor_fit`); the first one is warned about."""
+    warm_starts: Mapping[int, tuple[WholeBody, CropInfo]] = dataclasses.field(default_factory=dict)
+    """`Detection.follows` id -> that person's fit and body crop in the last frame fitted, for the
+    people the detector follows (video mode) whose fit there was not poor."""
+
+
+class ChunkFit(NamedTuple):
+    """One chunk regressed and integrated (`fit_chunk`)."""
+
+    records: list[FrameRecord]
+    """Each frame's record, in memory (`write_records` writes them)."""
+    seconds: StageSeconds
+    """The chunk's seconds: decode and detect (the detected chunk's), regress and integrate (`write` 0)."""
+    carry: FitCarry
+    """For the next chunk."""
+
+
+_Person = tuple[int, Detection, PersonPrediction]
+"""A chunk's person: `(frame in the chunk, detection, prediction)`."""
+
+
+def _fit_frame_by_frame(model, people: Sequence[_Person], observations, config: FitConfig, num_frames: int,
+                        warm_starts: Mapping[int, tuple[WholeBody, CropInfo]]
+                        ) -> tuple[list[IntegrationResult], list[bool], dict[int, tuple[WholeBody, CropInfo]]]:
     """The optimisation one frame after another (each frame's people in one batch), each person the
     detector follows (`Detection.follows`) started from its own fit in the frame before, its camera
     moved into this frame's crop (`body_camera_for_crop`); others, and a person whose previous fit
     was poor (`poor_fit`), start from copy-and-paste as in the batched fit.
 
     Args:
-      people: the chunk's `(frame in chunk, detection, prediction)`; observations: theirs.
+      people: the chunk's people; observations: theirs.
       num_frames: the chunk's frames (a frame without people ends every warm start).
-      fits: follows id -> `(WholeBody, CropInfo)` of the frame before this chunk's first; updated
-        in place to this chunk's last frame's.
+      warm_starts: follows id -> `(WholeBody, CropInfo)` in the frame before this chunk's first.
     Returns:
-      The results in `people`'s order, and per person whether it was warm-started.
+      The results in `people`'s order, per person whether it was warm-started, and the warm starts
+      of the chunk's last frame.
     """
     results: list[IntegrationResult | None] = [None] * len(people)
     warm = [False] * len(people)
@@ -469,7 +623,7 @@ def _fit_frame_by_frame(model, people, observations, config, num_frames: int,
         starts = []
         for i in rows:
             _, det, pred = people[i]
-            before = fits.get(det.follows) if det.follows is not None else None
+            before = warm_starts.get(det.follows) if det.follows is not None else None
             if before is not None:
                 whole_body, crop = before
                 camera = np.asarray(body_camera_for_crop(whole_body.camera, crop, pred.body_crop), np.float32)
@@ -478,101 +632,110 @@ def _fit_frame_by_frame(model, people, observations, config, num_frames: int,
             starts.append(before)
         fitted = integrate_people(model, "optimize", [people[i][2] for i in rows], [observations[i] for i in rows],
                                   config, starts=starts, batch_quantum=1) if rows else []
-        fits.clear()
+        warm_starts = {}
         for i, result in zip(rows, fitted):
             results[i] = result
             _, det, pred = people[i]
             if det.follows is not None and not poor_fit(result.reproj_px, det.body_box):
-                fits[det.follows] = (result.whole_body, pred.body_crop)
-    return results, warm
+                warm_starts[det.follows] = (result.whole_body, pred.body_crop)
+    return results, warm, dict(warm_starts)
 
 
-def fit_chunk(detected: DetectedChunk, model, mode, config, regressors, k, seconds, state,
-              progress) -> list[FrameRecord]:
-    """Regress and integrate one detected chunk: each frame's record, in memory (`write_records`
-    writes them; `fmocap live` shows them and writes them only with `--record`). Adds each stage's
-    time to `seconds`, and to `state` the people fitted, the poor fits (the first one warned
-    about) and the followed people's fits (the next chunk's warm starts). Each person's meta holds
-    `follows`: MediaPipe's id of the person it follows in video mode (else None)."""
-    chunk, detections, problems = detected.frames, detected.detections, detected.problems
-    for frame, problem in zip(chunk, problems):
+def fit_chunk(detected: DetectedChunk, model: SmplxModel, regressors, plan: RunPlan, carry: FitCarry = FitCarry(),
+              progress: RunProgress | None = None) -> ChunkFit:
+    """Regress and integrate one detected chunk as `plan` says: each frame's record, in memory
+    (`fmocap run` writes them; `fmocap live` shows them and writes them only with `--record`).
+
+    Each person's meta holds `follows`: MediaPipe's id of the person it follows in video mode (else
+    None); a person the detector follows is warm-started from its fit in `carry` (the chunk before)
+    when the mode is `optimize`. The first poor fit of the run (`carry.poor_fits` 0) is warned
+    about, after `progress` closes its line.
+    """
+    chunk, detections = detected.frames, detected.detections
+    for frame, problem in zip(chunk, detected.problems):
         if problem is not None:
             warnings.warn(f"frame {frame.index} ({frame.name}): {problem}", stacklevel=2)
     t1 = time.perf_counter()
     predicted = regressors.predict(list(zip(chunk, detections)))
     t2 = time.perf_counter()
-    seconds["regress"] += t2 - t1
-
-    people: list[tuple[int, Detection, PersonPrediction]] = [
+    people: list[_Person] = [
         (f, det, pred) for f, dets in enumerate(detections) for det, pred in zip(dets, predicted[f]) if pred is not None]
     observations = None
-    if config is not None:
+    if plan.config is not None:
         observations = [observation_of(det.keypoints, pred) for _, det, pred in people]
-    warm = [False] * len(people)
-    if mode == "optimize" and any(det.follows is not None for _, det, _ in people):
-        results, warm = _fit_frame_by_frame(model, people, observations, config, len(chunk), state["fits"])
+    warm, warm_starts = [False] * len(people), {}
+    if plan.mode == "optimize" and any(det.follows is not None for _, det, _ in people):
+        results, warm, warm_starts = _fit_frame_by_frame(model, people, observations, plan.config, len(chunk),
+                                                         carry.warm_starts)
     else:
-        results = integrate_people(model, mode, [p for _, _, p in people], observations, config)
-        state["fits"].clear()
+        results = integrate_people(model, plan.mode, [p for _, _, p in people], observations, plan.config)
     t3 = time.perf_counter()
-    seconds["integrate"] += t3 - t2
-
-    per_frame = {f: [] for f in range(len(chunk))}
+    seconds = StageSeconds(decode=detected.decode_s, detect=detected.detect_s, regress=t2 - t1, integrate=t3 - t2)
+    # the chunk's share per frame (a record cannot hold the time it takes to write it: `WRITE_TIMES`)
+    timings = {stage: round(getattr(seconds, stage) / len(chunk), 5) for stage in STAGES if stage != "write"}
+    per_frame: list[list[tuple[Detection, PersonPrediction, IntegrationResult, bool]]] = [[] for _ in chunk]
     for (f, det, pred), result, warm_start in zip(people, results, warm):
         per_frame[f].append((det, pred, result, warm_start))
-    chunk_seconds = {"decode": detected.decode_s, "detect": detected.detect_s, "regress": t2 - t1,
-                     "integrate": t3 - t2}
-    timings = {stage: round(s / len(chunk), 5) for stage, s in chunk_seconds.items()}  # the chunk's share per frame
-    records = []
+    k = (plan.keypoint_set or OPENPOSE_BODY25_HANDS).num_keypoints
+    records, poor_fits = [], carry.poor_fits
     for f, frame in enumerate(chunk):
         entries, meta_people = [], []
-        skipped = len(detections[f]) - len(per_frame[f])
         for det, pred, result, warm_start in per_frame[f]:
-            wb = result.whole_body
-            hand_boxes = np.array([b if b is not None else np.full(4, np.nan) for b in pred.hand_boxes])
-            entry = {"keypoints": det.keypoints if config is not None else np.zeros((k, 3)), "body_box": det.body_box,
-                     "hand_boxes": hand_boxes, "camera": wb.camera,
-                     "crop_scale": pred.body_crop.scale_ratio, "crop_top_left": pred.body_crop.top_left,
-                     "hands_used": wb.hands_used,
-                     "reproj_px": np.nan if result.reproj_px is None else result.reproj_px}
-            entry.update({name: getattr(wb.params, name) for name in PARAM_FIELDS})
-            entry.update((ModuleOutputs.missing() if pred.module_outputs is None else pred.module_outputs)._asdict())
-            entries.append(entry)
+            keypoints = det.keypoints if plan.config is not None else np.zeros((k, 3))
+            entries.append(_person_entry(det, keypoints, pred, result))
             poor = poor_fit(result.reproj_px, det.body_box)
             if poor:
-                if not state["poor_fits"]:
-                    progress.close()
+                if not poor_fits:
+                    if progress is not None:
+                        progress.close()
                     warnings.warn(f"frame {frame.index} ({frame.name}): a person's fit stays {result.reproj_px:.1f} px "
                                   f"from its keypoints, over {POOR_FIT_SHARE:.0%} of its box height "
                                   "(summary.json flags every such person with poor_fit)", stacklevel=2)
-                state["poor_fits"] += 1
-            state["people"] += 1
-            meta_people.append({
-                "bbox": _box_list(det.body_box),
-                "poor_fit": poor,
-                "hand_boxes": {side: _box_list(b) for side, b in zip(("left", "right"), pred.hand_boxes)},
-                "modules": [*pred.modules, "copy_and_paste" if mode == "copy-paste" else "optimization"],
-                "reproj_px": None if result.reproj_px is None else round(result.reproj_px, 4),
-                "reproj_px_init": None if result.reproj_px_init is None else round(result.reproj_px_init, 4),
-                "warm_start": warm_start,
-                "follows": det.follows,
-            })
+                poor_fits += 1
+            meta_people.append(_person_meta(det, pred, result, plan.mode, poor=poor, warm_start=warm_start))
         meta = {"index": frame.index, "name": frame.name,
                 "image_size": None if frame.image is None else list(frame.image.shape[:2]),
-                "problem": problems[f], "people_skipped": skipped,
-                "timings_s": timings}
-        meta["people"] = meta_people
+                "problem": detected.problems[f], "people_skipped": len(detections[f]) - len(per_frame[f]),
+                "timings_s": timings, "people": meta_people}
         records.append(FrameRecord(meta, _person_arrays(entries, k, model)))
-    return records
+    return ChunkFit(records, seconds, FitCarry(carry.people + len(people), poor_fits, warm_starts))
 
 
-def write_records(out: Path, records: Sequence[FrameRecord], seconds: dict[str, float]) -> dict[int, float]:
-    """Write frame records into the run folder `out`, adding the time to `seconds["write"]`; returns
-    each record's writing seconds by frame index."""
+def _person_entry(det: Detection, keypoints: np.ndarray, pred: PersonPrediction,
+                  result: IntegrationResult) -> dict[str, np.ndarray]:
+    """One person's arrays of a frame record (`_person_arrays` stacks them), with `keypoints` (K, 3)
+    (the detection's, or zeros where the detector gives none)."""
+    wb = result.whole_body
+    hand_boxes = np.array([b if b is not None else np.full(4, np.nan) for b in pred.hand_boxes])
+    entry = {"keypoints": keypoints, "body_box": det.body_box, "hand_boxes": hand_boxes, "camera": wb.camera,
+             "crop_scale": pred.body_crop.scale_ratio, "crop_top_left": pred.body_crop.top_left,
+             "hands_used": wb.hands_used, "reproj_px": np.nan if result.reproj_px is None else result.reproj_px}
+    entry.update({name: getattr(wb.params, name) for name in PARAM_FIELDS})
+    entry.update((ModuleOutputs.missing() if pred.module_outputs is None else pred.module_outputs)._asdict())
+    return entry
+
+
+def _person_meta(det: Detection, pred: PersonPrediction, result: IntegrationResult, mode: str, *, poor: bool,
+                 warm_start: bool) -> dict:
+    """One person's entry in a frame record's meta (and `summary.json`)."""
+    return {
+        "bbox": _box_list(det.body_box),
+        "poor_fit": poor,
+        "hand_boxes": {side: _box_list(b) for side, b in zip(HAND_ORDER, pred.hand_boxes)},
+        "modules": [*pred.modules, "copy_and_paste" if mode == "copy-paste" else "optimization"],
+        "reproj_px": None if result.reproj_px is None else round(result.reproj_px, 4),
+        "reproj_px_init": None if result.reproj_px_init is None else round(result.reproj_px_init, 4),
+        "warm_start": warm_start,
+        "follows": det.follows,
+    }
+
+
+def write_records(out: Path, records: Sequence[FrameRecord]) -> dict[int, float]:
+    """Write frame records into the run folder `out`; returns each record's writing seconds by
+    frame index."""
     write_times = {}
     for record in records:
-        tw = time.perf_counter()
+        started = time.perf_counter()
         write_frame_record(out, record)
-        write_times[record.meta["index"]] = time.perf_counter() - tw
-        seconds["write"] += write_times[record.meta["index"]]
+        write_times[record.meta["index"]] = time.perf_counter() - started
     return write_times

@@ -38,14 +38,14 @@ import numpy as np
 from ..errors import FmocapError
 from .quick_overlay import quick_overlay
 
-__all__ = ["LiveStats", "LiveLoop", "main_live", "status_line"]
+__all__ = ["LivePage", "LiveStats", "LiveLoop", "main_live", "status_line"]
 
 JPEG_QUALITY = 80
 PANEL_IMAGE_WIDTH = 400
 """The overlay image's width in the panel (it is shown about 370 px wide), pixels; a wider frame is
 scaled down before the meshes are drawn over it."""
 LIVE_EXPORTS = ("bvh",)
-"""What `--record` exports besides the per-track motion (the issue: records, tracks, BVH, summary)."""
+"""What `--record` exports besides the records, the per-track motion and `summary.json`."""
 
 
 @dataclasses.dataclass
@@ -127,77 +127,65 @@ class LiveLoop:
     Args:
       capture: the source.
       options: a `run.RunOptions` (mode, detector `mediapipe`, checkpoints, thresholds, max_people).
-      server: a viser server to push to (None: nothing shown, e.g. a test).
-      record: the run folder (None: records in a temporary folder, removed as shown).
+      server: a viser server to push to (None: nothing shown, e.g. a test); `page` (a `LivePage`)
+        can also be set later.
+      record: the run folder (None: nothing is written).
       model: the body model (default: loaded from `options.smplx_model`).
     """
 
     def __init__(self, capture, options, *, server=None, record: Path | None = None, model=None):
         from ..body.body_model import load_smplx
         from ..integration.keypoints import MEDIAPIPE_HOLISTIC
-        from ..integration.optimize import FitConfig
-        from ..pipeline.integrate import fit_weights, robust_schedule
         from ..pipeline.mediapipe_detector import MediaPipeDetector
-        from ..pipeline.run import LANDMARK_NOTE, UNTRAINED_NOTE, load_regressors, module_sources
+        from ..pipeline.run import STAGES, FitCarry, load_regressors, plan_run
 
         self.capture = capture
         self.options = options
         self.server = server
         self.model = load_smplx(options.smplx_model) if model is None else model
         self.regressors = load_regressors(options, self.model)
-        self.keypoint_set = MEDIAPIPE_HOLISTIC
-        self.sources = module_sources(self.regressors)
-        self.notes = []
-        for what, key, mean in (("body regressor", "body", "mean_pose"), ("hand regressor", "hands", "mean_hand")):
-            if self.sources[key] == mean:
-                self.notes.append(UNTRAINED_NOTE.format(what=what))
-            elif self.sources[key] == "mediapipe_landmarks":
-                self.notes.append(LANDMARK_NOTE.format(what=what))
-        self.mode = options.mode
-        if self.mode == "copy-paste" and self.sources["body"] == "mean_pose":
-            self.mode = "optimize"
-            self.notes.append("--mode copy-paste without body weights would paste the mean pose: fitting instead "
-                              "(optimize)")
-        self.config = FitConfig(weights=fit_weights(self.sources["body"], self.sources["hands"]),
-                                keypoints=self.keypoint_set, hand_pose_dims=options.hand_pose_dims,
-                                robust_schedule=robust_schedule(self.sources["body"]))
+        self.plan = plan_run(options, self.regressors, MEDIAPIPE_HOLISTIC)
+        """The mode, fit settings, modules and notes (`run.plan_run`, as `fmocap run` plans)."""
         self.detector = MediaPipeDetector(static_image_mode=False, max_people=options.max_people,
                                           min_detection_confidence=options.detection_confidence)
         self.record = None if record is None else Path(record)
         self.stats = LiveStats(source_fps=capture.fps if capture.paced else capture.source_fps)
         self.write_times: dict[int, float] = {}
-        self.seconds = dict.fromkeys(("decode", "detect", "regress", "integrate", "write", "vertices", "show"), 0.0)
-        self._state = {"people": 0, "poor_fits": 0, "fits": {}}
+        self.seconds = dict.fromkeys((*STAGES, "vertices", "show"), 0.0)
+        """Wall time per stage over the processed frames: `run.STAGES`, the people's vertices, and
+        showing them (drawing and sending)."""
+        self._carry = FitCarry()
         self._detected = _Slot()
         self._stop = threading.Event()
         self._error: BaseException | None = None
-        self._page = _Page(server, capture.image_size) if server is not None else None
+        self.page = LivePage(server, capture.image_size) if server is not None else None
         self._faces = np.asarray(self.model.faces, np.int32)
 
     def warm_up(self, image: np.ndarray, frames: int = 2) -> float:
         """Compile the programs (detection, modules, integration, vertices) on `image`
         before the capture starts, so the first live frames are not minutes late; returns seconds.
         Nothing is recorded or shown."""
+        from ..pipeline.run import FitCarry
+
         started = time.perf_counter()
-        state = {"people": 0, "poor_fits": 0, "fits": {}}
+        carry = FitCarry()
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             for n in range(frames):
                 found = list(self.detector(image))[:self.options.max_people or None]
-                record = self._fit(n, f"warm_{n}", image, found, 0.0, dict.fromkeys(self.seconds, 0.0), state)
-                self._vertices(record)
+                fit = self._fit(n, f"warm_{n}", image, found, 0.0, carry)
+                carry = fit.carry
+                self._vertices(fit.records[0])
         return time.perf_counter() - started
 
-    def _fit(self, index: int, name: str, image, detections, detect_s: float, seconds: dict, state: dict):
-        """One frame's record (`run.fit_chunk` on a one-frame chunk)."""
+    def _fit(self, index: int, name: str, image, detections, detect_s: float, carry):
+        """One frame fitted (`run.fit_chunk` on a one-frame chunk): a `run.ChunkFit`."""
         from ..pipeline.ahead import DetectedChunk
-        from ..pipeline.progress import RunProgress
         from ..pipeline.run import fit_chunk
         from ..pipeline.sources import Frame
 
         chunk = DetectedChunk([Frame(index, name, image)], [detections], [None], 0.0, detect_s)
-        return fit_chunk(chunk, self.model, self.mode, self.config, self.regressors,
-                         self.keypoint_set.num_keypoints, seconds, state, RunProgress(False))[0]
+        return fit_chunk(chunk, self.model, self.regressors, self.plan, carry)
 
     def _vertices(self, record) -> list[np.ndarray]:
         from ..pipeline.exports import people_image_vertices
@@ -276,11 +264,15 @@ class LiveLoop:
         detect_s = detect_end - detect_start
         n = self.stats.processed
         stem = "camera" if self.capture.kind == "camera" else Path(str(self.capture.target)).stem or "stream"
-        self.seconds["detect"] += detect_s
-        record = self._fit(n, f"{stem}_{captured.index:012d}", captured.image, detections, detect_s,
-                           self.seconds, self._state)
+        fit = self._fit(n, f"{stem}_{captured.index:012d}", captured.image, detections, detect_s, self._carry)
+        self._carry = fit.carry
+        for stage, s in fit.seconds._asdict().items():
+            self.seconds[stage] += s
+        record = fit.records[0]
         if self.record is not None:
-            self.write_times.update(write_records(self.record, [record], self.seconds))
+            write_times = write_records(self.record, [record])
+            self.seconds["write"] += sum(write_times.values())
+            self.write_times.update(write_times)
         t1 = time.perf_counter()
         people = list(zip([p["follows"] for p in record.meta["people"]], self._vertices(record)))
         t2 = time.perf_counter()
@@ -288,15 +280,15 @@ class LiveLoop:
         self.stats.people = len(people)
         self.stats.processed += 1
         self._update_counts()
-        if self._page is not None:
-            self._page.show(captured.image, people, self._faces, self.stats)
+        if self.page is not None:
+            self.page.show(captured.image, people, self._faces, self.stats)
         now = time.perf_counter()
         self.seconds["show"] += now - t2
         self.stats.latencies_s.append(now - captured.captured)
         self.stats.latency_parts_s.append((detect_start - captured.captured, detect_s, taken - detect_end, now - taken))
         self.stats.sent_at.append(now)
-        if self._page is not None:
-            self._page.status(self.stats)
+        if self.page is not None:
+            self.page.status(self.stats)
 
     def _fingerprint(self) -> dict:
         fp = self.options.fingerprint(Path("."))
@@ -312,7 +304,7 @@ class LiveLoop:
 
     def finalize(self):
         """`--record`: the tracks, BVH and `summary.json` from the records (`exports.finalize_run`)."""
-        from ..pipeline.exports import finalize_run
+        from ..pipeline.exports import RunFacts, finalize_run
 
         if self.record is None:
             return None
@@ -323,13 +315,14 @@ class LiveLoop:
                        "source_fps": stats.source_fps, "processed_fps": round(stats.fps(), 3),
                        "ended": stats.ended}
         counts = {"people_rejected": self.detector.people_rejected, "hands_dropped": self.detector.hands_dropped}
-        fps = stats.fps() or stats.source_fps
-        return finalize_run(self.record, self.model, str(self.capture.target), self.options, self.mode,
-                            self.keypoint_set, self.notes, fps, write_times=self.write_times,
-                            source_info=source_info, modules=self.sources, detector_counts=counts)
+        facts = RunFacts(input_path=str(self.capture.target), mode=self.plan.mode, detector=self.options.detector,
+                         keypoint_set=self.plan.keypoint_set, fps=stats.fps() or stats.source_fps,
+                         modules=self.plan.modules, source=source_info, detector_counts=counts,
+                         notes=self.plan.notes, write_times=self.write_times)
+        return finalize_run(self.record, self.model, facts, self.options.output_options())
 
 
-class _Page:
+class LivePage:
     """What the page shows: the overlay image and the status line in the panel, the meshes in 3D."""
 
     def __init__(self, server, image_size):
@@ -390,6 +383,7 @@ def _options(args):
 
 def main_live(args) -> int:
     """`fmocap live` (see the module docstring); returns the exit code."""
+    from ..pipeline.run import print_notes
     from .capture import NewestFrame
     from .server import start_server
 
@@ -407,15 +401,14 @@ def main_live(args) -> int:
     server = None
     try:
         loop = LiveLoop(capture, options, record=args.record)
-        for note in loop.notes:
-            print(f"fmocap: note: {note}", file=sys.stderr)
+        print_notes(loop.plan.notes)
         print("fmocap: live: compiling the programs on the first frame ...", file=sys.stderr, flush=True)
         warm_s = loop.warm_up(capture.first)
         print(f"fmocap: live: ready in {warm_s:.1f} s; {capture.kind} {capture.target} "
               f"{capture.image_size[1]}x{capture.image_size[0]} at {loop.stats.source_fps or 0:.1f} frames/s",
               file=sys.stderr, flush=True)
         server, _ = start_server(args.port)
-        loop._page = _Page(server, capture.image_size)
+        loop.page = LivePage(server, capture.image_size)
         try:
             stats = loop.run(args.max_frames)
         except KeyboardInterrupt:

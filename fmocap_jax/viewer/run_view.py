@@ -13,7 +13,7 @@ input) with the meshes drawn over it by `overlay.overlay_frame`, each track in i
 moved or deleted: the meshes and plots are still shown, the panel says the input is missing.
 
 Meshes are computed from the tracks (smoothed when the run was), a batch of frames of a track at a
-time (one jitted program, `exports._in_batches`) and kept (`MeshCache`); images are kept for the
+time (one jitted program, `exports.in_batches`) and kept (`MeshCache`); images are kept for the
 last `IMAGE_CACHE` frames, so scrubbing back and forth and replaying cost no recomputation.
 """
 
@@ -34,7 +34,7 @@ __all__ = ["FrameImages", "MeshCache", "RunView", "main_view"]
 IMAGE_CACHE = 256
 """Frame images kept (RGB, at most a few hundred kB each)."""
 MESH_BATCH = 16
-"""Frames of a track whose vertices are computed together (`exports._BATCH`)."""
+"""Frames of a track whose vertices are computed together (one compiled program serves every batch)."""
 MAX_MESH_BATCHES = 128
 """Batches of vertices kept (each 16 x V x 3 float32: about 2 MB for SMPL-X), oldest dropped first."""
 
@@ -57,14 +57,14 @@ class MeshCache:
         self._lock = threading.Lock()
 
     def vertices(self, track_id: int, row: int) -> np.ndarray:
-        from ..pipeline.exports import _image_vertices, _in_batches
+        from ..pipeline.exports import image_vertices, in_batches
 
         key = (track_id, row // self._batch)
         with self._lock:
             if key not in self._batches:
                 track = self._tracks[track_id]
                 rows = np.arange(key[1] * self._batch, min((key[1] + 1) * self._batch, len(track["camera"])))
-                (_, verts), = _in_batches(_image_vertices, self._model, track, rows, batch=self._batch)
+                (_, verts), = in_batches(image_vertices, self._model, track, rows, batch=self._batch)
                 self._batches[key] = verts.astype(np.float32)
                 while len(self._batches) > self._max:
                     self._batches.popitem(last=False)
