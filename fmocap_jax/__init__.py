@@ -2,125 +2,148 @@
 
 The public API; every name here is re-exported from its module. Single examples in, single
 results out: batch with `jax.vmap(fn, in_axes=(None, 0))`.
+
+Each name is imported from its module on first use (PEP 562), so `import fmocap_jax` (and the
+`fmocap` command, which runs one part) loads only the parts it touches: the meshes' trimesh, the
+metrics' scipy and the training code's optax stay unloaded until asked for.
 """
 
-from .body.body_model import build_smplx_model as build_smplx_model
-from .body.body_model import hand_pose_from_pca as hand_pose_from_pca
-from .body.body_model import load_smplx as load_smplx
-from .body.body_model import smplx_forward as smplx_forward
-from .body.body_model import smplx_joints as smplx_joints
-from .body.body_model import SmplxModel as SmplxModel
-from .body.body_model import SmplxOutput as SmplxOutput
-from .body.body_model import SmplxParams as SmplxParams
-from .body.bvh import bvh_joint_positions as bvh_joint_positions
-from .body.bvh import BvhMotion as BvhMotion
-from .body.bvh import read_bvh as read_bvh
-from .body.bvh import write_bvh as write_bvh
-from .geometry.camera import body_camera_for_crop as body_camera_for_crop
-from .geometry.camera import body_camera_to_image as body_camera_to_image
-from .geometry.camera import crop_to_image as crop_to_image
-from .geometry.camera import CropInfo as CropInfo
-from .geometry.camera import hand_camera_to_image as hand_camera_to_image
-from .geometry.camera import image_to_crop as image_to_crop
-from .geometry.camera import project_body_weak_perspective as project_body_weak_perspective
-from .geometry.camera import project_hand_weak_perspective as project_hand_weak_perspective
-from .geometry.camera import weak_perspective_to_translation as weak_perspective_to_translation
-from .errors import CheckpointError as CheckpointError
-from .errors import FmocapError as FmocapError
-from .errors import ModelFileError as ModelFileError
-from .errors import UnsafePickleError as UnsafePickleError
-from .evaluation import auc_pck as auc_pck
-from .evaluation import end_point_errors as end_point_errors
-from .evaluation import f_score as f_score
-from .evaluation import freihand_benchmark as freihand_benchmark
-from .evaluation import hand_benchmark_2d as hand_benchmark_2d
-from .evaluation import hand_benchmark_3d as hand_benchmark_3d
-from .evaluation import pa_mpjpe as pa_mpjpe
-from .evaluation import pa_mpvpe as pa_mpvpe
-from .evaluation import pck_curve as pck_curve
-from .evaluation import procrustes_align as procrustes_align
-from .body.hand_model import hand_forward as hand_forward
-from .body.hand_model import hand_joints as hand_joints
-from .body.hand_model import hand_params_from_vector as hand_params_from_vector
-from .body.hand_model import hand_params_to_vector as hand_params_to_vector
-from .body.hand_model import HandModel as HandModel
-from .body.hand_model import HandOutput as HandOutput
-from .body.hand_model import HandParams as HandParams
-from .body.hand_model import load_hand_info as load_hand_info
-from .body.hand_model import make_hand_model as make_hand_model
-from .body.hand_model import mirror_hand_params as mirror_hand_params
-from .integration import copy_and_paste as copy_and_paste
-from .integration import exemplar_fine_tune as exemplar_fine_tune
-from .integration import ExemplarConfig as ExemplarConfig
-from .integration import fit_whole_body as fit_whole_body
-from .integration import fit_whole_body_frames as fit_whole_body_frames
-from .integration import FitConfig as FitConfig
-from .integration import FitResult as FitResult
-from .integration import FitWeights as FitWeights
-from .integration import HAND_ORDER as HAND_ORDER
-from .integration import KeypointObservation as KeypointObservation
-from .integration import KeypointSet as KeypointSet
-from .integration import LM_STEPS as LM_STEPS
-from .integration import MEDIAPIPE_HOLISTIC as MEDIAPIPE_HOLISTIC
-from .integration import OPENPOSE_BODY25_HANDS as OPENPOSE_BODY25_HANDS
-from .integration import optimize_integration as optimize_integration
-from .integration import PAPER_SMOOTHING_KERNEL as PAPER_SMOOTHING_KERNEL
-from .integration import smooth_axis_angles as smooth_axis_angles
-from .integration import smooth_rotations as smooth_rotations
-from .integration import smooth_sequence as smooth_sequence
-from .integration import smooth_whole_body as smooth_whole_body
-from .integration import synthetic_clip as synthetic_clip
-from .integration import WholeBody as WholeBody
-from .integration import wrist_global_to_local as wrist_global_to_local
-from .integration import wrist_local_to_global as wrist_local_to_global
-from .files.mesh_export import write_mesh as write_mesh
-from .pipeline import Detection as Detection
-from .pipeline import link_tracks as link_tracks
-from .pipeline import MediaPipeDetector as MediaPipeDetector
-from .pipeline import NetworkRegressors as NetworkRegressors
-from .pipeline import OpenPoseFolder as OpenPoseFolder
-from .pipeline import read_openpose_frame as read_openpose_frame
-from .pipeline import run_pipeline as run_pipeline
-from .pipeline import RunOptions as RunOptions
-from .pipeline import RunReport as RunReport
-from .pipeline import SimulatedRegressors as SimulatedRegressors
-from .pipeline import Tracker as Tracker
-from .pipeline import write_openpose_frame as write_openpose_frame
-from .regressors.preprocess import body_crop as body_crop
-from .regressors.preprocess import hand_crop as hand_crop
-from .regressors.preprocess import unflip_left_hand_output as unflip_left_hand_output
-from .regressors.outputs import body_prediction_joints_image as body_prediction_joints_image
-from .regressors.outputs import body_prediction_to_smplx as body_prediction_to_smplx
-from .regressors.outputs import BodyPrediction as BodyPrediction
-from .regressors.outputs import hand_prediction_from_vector as hand_prediction_from_vector
-from .regressors.outputs import hand_prediction_geometry as hand_prediction_geometry
-from .regressors.outputs import HandGeometry as HandGeometry
-from .regressors.outputs import HandPrediction as HandPrediction
-from .regressors.frankmocap import body_regressor as body_regressor
-from .regressors.frankmocap import BodyRegressor as BodyRegressor
-from .regressors.frankmocap import hand_regressor as hand_regressor
-from .regressors.frankmocap import HandRegressor as HandRegressor
-from .regressors.frankmocap import init_body_regressor as init_body_regressor
-from .regressors.frankmocap import init_hand_regressor as init_hand_regressor
-from .regressors.frankmocap import load_frankmocap_body as load_frankmocap_body
-from .regressors.frankmocap import load_frankmocap_hand as load_frankmocap_hand
-from .regressors.frankmocap import save_regressor as save_regressor
-from .geometry.render import render_mesh as render_mesh
-from .geometry.render import render_views as render_views
-from .geometry.rotation import axis_angle_to_matrix as axis_angle_to_matrix
-from .geometry.rotation import matrix_to_axis_angle as matrix_to_axis_angle
-from .geometry.rotation import matrix_to_rot6d as matrix_to_rot6d
-from .geometry.rotation import perturb_rotations as perturb_rotations
-from .geometry.rotation import rot6d_to_matrix as rot6d_to_matrix
-from .body.synthetic import default_model_path as default_model_path
-from .body.synthetic import write_synthetic_smplx as write_synthetic_smplx
-from .files.torch_checkpoint import load_torch_checkpoint as load_torch_checkpoint
-from .training import body_loss as body_loss
-from .training import BodyTrainConfig as BodyTrainConfig
-from .training import hand_loss as hand_loss
-from .training import HandLossWeights as HandLossWeights
-from .training import HandSample as HandSample
-from .training import HandTrainConfig as HandTrainConfig
-from .training import make_train_step as make_train_step
-from .training import train_body as train_body
-from .training import train_hand as train_hand
+import importlib
+
+_PUBLIC = {
+    "build_smplx_model": "body.body_model",
+    "hand_pose_from_pca": "body.body_model",
+    "load_smplx": "body.body_model",
+    "smplx_forward": "body.body_model",
+    "smplx_joints": "body.body_model",
+    "SmplxModel": "body.body_model",
+    "SmplxOutput": "body.body_model",
+    "SmplxParams": "body.body_model",
+    "bvh_joint_positions": "body.bvh",
+    "BvhMotion": "body.bvh",
+    "read_bvh": "body.bvh",
+    "write_bvh": "body.bvh",
+    "body_camera_for_crop": "geometry.camera",
+    "body_camera_to_image": "geometry.camera",
+    "crop_to_image": "geometry.camera",
+    "CropInfo": "geometry.camera",
+    "hand_camera_to_image": "geometry.camera",
+    "image_to_crop": "geometry.camera",
+    "project_body_weak_perspective": "geometry.camera",
+    "project_hand_weak_perspective": "geometry.camera",
+    "weak_perspective_to_translation": "geometry.camera",
+    "CheckpointError": "errors",
+    "FmocapError": "errors",
+    "ModelFileError": "errors",
+    "UnsafePickleError": "errors",
+    "auc_pck": "evaluation",
+    "end_point_errors": "evaluation",
+    "f_score": "evaluation",
+    "freihand_benchmark": "evaluation",
+    "hand_benchmark_2d": "evaluation",
+    "hand_benchmark_3d": "evaluation",
+    "pa_mpjpe": "evaluation",
+    "pa_mpvpe": "evaluation",
+    "pck_curve": "evaluation",
+    "procrustes_align": "evaluation",
+    "hand_forward": "body.hand_model",
+    "hand_joints": "body.hand_model",
+    "hand_params_from_vector": "body.hand_model",
+    "hand_params_to_vector": "body.hand_model",
+    "HandModel": "body.hand_model",
+    "HandOutput": "body.hand_model",
+    "HandParams": "body.hand_model",
+    "load_hand_info": "body.hand_model",
+    "make_hand_model": "body.hand_model",
+    "mirror_hand_params": "body.hand_model",
+    "copy_and_paste": "integration",
+    "exemplar_fine_tune": "integration",
+    "ExemplarConfig": "integration",
+    "fit_whole_body": "integration",
+    "fit_whole_body_frames": "integration",
+    "FitConfig": "integration",
+    "FitResult": "integration",
+    "FitWeights": "integration",
+    "HAND_ORDER": "integration",
+    "KeypointObservation": "integration",
+    "KeypointSet": "integration",
+    "LM_STEPS": "integration",
+    "MEDIAPIPE_HOLISTIC": "integration",
+    "OPENPOSE_BODY25_HANDS": "integration",
+    "optimize_integration": "integration",
+    "PAPER_SMOOTHING_KERNEL": "integration",
+    "smooth_axis_angles": "integration",
+    "smooth_rotations": "integration",
+    "smooth_sequence": "integration",
+    "smooth_whole_body": "integration",
+    "synthetic_clip": "integration",
+    "WholeBody": "integration",
+    "wrist_global_to_local": "integration",
+    "wrist_local_to_global": "integration",
+    "write_mesh": "files.mesh_export",
+    "Detection": "pipeline",
+    "link_tracks": "pipeline",
+    "MediaPipeDetector": "pipeline",
+    "NetworkRegressors": "pipeline",
+    "OpenPoseFolder": "pipeline",
+    "read_openpose_frame": "pipeline",
+    "run_pipeline": "pipeline",
+    "RunOptions": "pipeline",
+    "RunReport": "pipeline",
+    "SimulatedRegressors": "pipeline",
+    "Tracker": "pipeline",
+    "write_openpose_frame": "pipeline",
+    "body_crop": "regressors.preprocess",
+    "hand_crop": "regressors.preprocess",
+    "unflip_left_hand_output": "regressors.preprocess",
+    "body_prediction_joints_image": "regressors.outputs",
+    "body_prediction_to_smplx": "regressors.outputs",
+    "BodyPrediction": "regressors.outputs",
+    "hand_prediction_from_vector": "regressors.outputs",
+    "hand_prediction_geometry": "regressors.outputs",
+    "HandGeometry": "regressors.outputs",
+    "HandPrediction": "regressors.outputs",
+    "body_regressor": "regressors.frankmocap",
+    "BodyRegressor": "regressors.frankmocap",
+    "hand_regressor": "regressors.frankmocap",
+    "HandRegressor": "regressors.frankmocap",
+    "init_body_regressor": "regressors.frankmocap",
+    "init_hand_regressor": "regressors.frankmocap",
+    "load_frankmocap_body": "regressors.frankmocap",
+    "load_frankmocap_hand": "regressors.frankmocap",
+    "save_regressor": "regressors.frankmocap",
+    "render_mesh": "geometry.render",
+    "render_views": "geometry.render",
+    "axis_angle_to_matrix": "geometry.rotation",
+    "matrix_to_axis_angle": "geometry.rotation",
+    "matrix_to_rot6d": "geometry.rotation",
+    "perturb_rotations": "geometry.rotation",
+    "rot6d_to_matrix": "geometry.rotation",
+    "default_model_path": "body.synthetic",
+    "write_synthetic_smplx": "body.synthetic",
+    "load_torch_checkpoint": "files.torch_checkpoint",
+    "body_loss": "training",
+    "BodyTrainConfig": "training",
+    "hand_loss": "training",
+    "HandLossWeights": "training",
+    "HandSample": "training",
+    "HandTrainConfig": "training",
+    "make_train_step": "training",
+    "train_body": "training",
+    "train_hand": "training",
+}
+"""Public name -> the module (relative to this package) that defines it."""
+
+__all__ = sorted(_PUBLIC)
+
+
+def __getattr__(name: str):
+    if name not in _PUBLIC:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{_PUBLIC[name]}", __name__), name)
+    globals()[name] = value  # later look-ups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_PUBLIC))

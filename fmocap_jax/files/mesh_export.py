@@ -10,10 +10,13 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
-import trimesh
+
+if TYPE_CHECKING:
+    import trimesh
 
 from .atomic_files import OutputWriteError as OutputWriteError  # re-exported: the writers raise it
 from .atomic_files import atomic_write
@@ -38,6 +41,8 @@ def write_obj(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray) 
         ValueError: on mis-shaped or non-finite vertices or out-of-range faces.
         OutputWriteError: if the file cannot be written.
     """
+    import trimesh.exchange.obj
+
     mesh = _trimesh(vertices, faces)
     text = trimesh.exchange.obj.export_obj(
         mesh, include_normals=False, include_color=False, include_texture=False
@@ -143,6 +148,8 @@ def _trimesh(
     vertices: np.ndarray, faces: np.ndarray, vertex_colors: np.ndarray | None = None
 ) -> trimesh.Trimesh:
     """A `trimesh.Trimesh` of validated inputs with `process=False` (order kept exactly)."""
+    import trimesh  # here, not at the top: ~1 s of imports (networkx) that a run without meshes skips
+
     verts = np.asarray(vertices, dtype=np.float64)
     tri = np.asarray(faces)
     if verts.ndim != 2 or verts.shape[1] != 3 or not np.isfinite(verts).all():
