@@ -45,6 +45,7 @@ __all__ = [
     "CscMatrix",
     "CsrMatrix",
     "PickledArray",
+    "PickleRefusal",
     "PickledSparseMatrix",
     "SafeUnpickler",
     "safe_load_pickle",
@@ -64,8 +65,10 @@ MALFORMED_PICKLE_ERRORS: tuple[type[Exception], ...] = (
 """What a truncated or corrupt pickle raises inside `SafeUnpickler.load`; callers turn these into one line."""
 
 
-class _Refusal(Exception):
-    """Raised inside the replacements; `SafeUnpickler.load` reports it as `UnsafePickleError`."""
+class PickleRefusal(Exception):
+    """Raised by an admitted global's replacement (here, or in a format built on `SafeUnpickler` such as
+    `torch_checkpoint`) when the pickle misuses it; `SafeUnpickler.load` reports it as
+    `UnsafePickleError`, so it never reaches a caller of `load`."""
 
 
 class AdmittedGlobal:
@@ -86,7 +89,7 @@ class AdmittedGlobal:
         return self._fn(*args)
 
     def __setstate__(self, state: Any) -> None:
-        raise _Refusal(f"it tries to modify the global '{self.qualname}'")
+        raise PickleRefusal(f"it tries to modify the global '{self.qualname}'")
 
     def __repr__(self) -> str:
         return f"AdmittedGlobal({self.qualname!r})"
@@ -142,7 +145,7 @@ class _DtypeSpec:
             raise ValueError(f"unsupported numpy dtype spec {spec!r}")
         dtype = np.dtype(spec)
         if dtype.hasobject:
-            raise _Refusal("it holds an array of numpy dtype object, whose items are arbitrary objects")
+            raise PickleRefusal("it holds an array of numpy dtype object, whose items are arbitrary objects")
         if dtype.kind not in _ADMITTED_DTYPE_KINDS:
             raise ValueError(f"unsupported numpy dtype {dtype}")
         self.dtype = dtype
@@ -195,7 +198,7 @@ class PickledArray(np.ndarray):
 
 
 def _refuse_ndarray_call(*args: Any) -> None:
-    raise _Refusal("it calls numpy.ndarray, which a pickle may only name as the type for _reconstruct")
+    raise PickleRefusal("it calls numpy.ndarray, which a pickle may only name as the type for _reconstruct")
 
 
 _NDARRAY = AdmittedGlobal("numpy.ndarray", _refuse_ndarray_call)
@@ -204,7 +207,7 @@ _NDARRAY = AdmittedGlobal("numpy.ndarray", _refuse_ndarray_call)
 def _reconstruct(subtype: Any, shape: Any, typecode: Any) -> PickledArray:
     """Replaces `numpy.core.multiarray._reconstruct(ndarray, (0,), b'b')`: an empty array for BUILD."""
     if subtype is not _NDARRAY:
-        raise _Refusal("it asks numpy _reconstruct for a type other than numpy.ndarray")
+        raise PickleRefusal("it asks numpy _reconstruct for a type other than numpy.ndarray")
     _shape(shape, "array shape")
     if not isinstance(typecode, (str, bytes)):
         raise ValueError("numpy _reconstruct typecode is not a string")
@@ -235,14 +238,14 @@ def _scalar(spec: Any, data: Any) -> np.generic:
 def _codecs_encode(text: Any, encoding: Any) -> bytes:
     """Replaces `_codecs.encode(str, 'latin1')`, how Python 3 writes bytes in protocols 0-2."""
     if not (isinstance(text, str) and encoding in ("latin1", "latin-1")):
-        raise _Refusal("it calls _codecs.encode other than as Python 3 does to write bytes")
+        raise PickleRefusal("it calls _codecs.encode other than as Python 3 does to write bytes")
     return text.encode("latin1")
 
 
 def _empty_bytes(*args: Any) -> bytes:
     """Replaces `builtins.bytes()`, how Python 3 writes `b''` (an empty array's data) in protocols 0-2."""
     if args:
-        raise _Refusal("it calls builtins.bytes with arguments")
+        raise PickleRefusal("it calls builtins.bytes with arguments")
     return b""
 
 
@@ -384,7 +387,7 @@ SPARSE_GLOBALS: Mapping[tuple[str, str], object] = MappingProxyType({
 def _reconstructor(cls: Any, base: Any, state: Any) -> PickledSparseMatrix:
     """Replaces `copyreg._reconstructor(cls, object, None)`, how protocols 0-1 create our stub classes."""
     if not (cls in _SPARSE_CLASSES and base is object and state is None):
-        raise _Refusal("it calls copyreg._reconstructor for something other than a sparse matrix")
+        raise PickleRefusal("it calls copyreg._reconstructor for something other than a sparse matrix")
     return object.__new__(cls)
 
 
@@ -458,7 +461,7 @@ class SafeUnpickler(pickle.Unpickler):
         """Unpickles the file; `UnsafePickleError` if it names or misuses anything not admitted."""
         try:
             return super().load()
-        except _Refusal as refusal:
+        except PickleRefusal as refusal:
             raise self._refuse(str(refusal)) from None
 
 

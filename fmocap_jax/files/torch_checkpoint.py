@@ -52,8 +52,8 @@ from fmocap_jax.files.safe_pickle import (
     NUMPY_GLOBALS,
     PY3_BYTES_GLOBALS,
     AdmittedGlobal,
+    PickleRefusal,
     SafeUnpickler,
-    _Refusal,
 )
 
 __all__ = [
@@ -97,7 +97,7 @@ class _StorageType:
         return 2 if self.dtype == "bfloat16" else np.dtype(self.dtype).itemsize
 
     def __setstate__(self, state: Any) -> None:
-        raise _Refusal(f"it tries to modify the global '{self.name}'")
+        raise PickleRefusal(f"it tries to modify the global '{self.name}'")
 
     def __repr__(self) -> str:
         return f"_StorageType({self.name!r})"
@@ -133,7 +133,7 @@ class _Storage:
         self.array: np.ndarray | None = None
 
     def __setstate__(self, state: Any) -> None:
-        raise _Refusal("it tries to modify a storage")
+        raise PickleRefusal("it tries to modify a storage")
 
     def data(self) -> np.ndarray:
         if self.array is None:
@@ -150,7 +150,7 @@ class _StorageView:
         self.root, self.offset, self.size = root, offset, size
 
     def __setstate__(self, state: Any) -> None:
-        raise _Refusal("it tries to modify a storage")
+        raise PickleRefusal("it tries to modify a storage")
 
     @property
     def storage_type(self) -> _StorageType:
@@ -176,7 +176,7 @@ class _PendingTensor:
 
     def __init__(self, storage: Any, offset: Any, size: Any, stride: Any):
         if not isinstance(storage, (_Storage, _StorageView)):
-            raise _Refusal("it rebuilds a tensor from something other than a storage")
+            raise PickleRefusal("it rebuilds a tensor from something other than a storage")
         if type(offset) is not int or offset < 0:
             raise ValueError(f"tensor storage offset {offset!r} is not a non-negative int")
         size, stride = _int_tuple(size, "size"), _int_tuple(stride, "stride")
@@ -185,7 +185,7 @@ class _PendingTensor:
         self.storage, self.offset, self.size, self.stride = storage, offset, size, stride
 
     def __setstate__(self, state: Any) -> None:
-        raise _Refusal("it tries to modify a tensor")
+        raise PickleRefusal("it tries to modify a tensor")
 
     def to_array(self) -> np.ndarray:
         base = self.storage.data()
@@ -215,7 +215,7 @@ def _rebuild_tensor(storage: Any, offset: Any, size: Any, stride: Any) -> _Pendi
 def _rebuild_parameter(data: Any, requires_grad: Any = False, backward_hooks: Any = None) -> _PendingTensor:
     """Replaces `torch._utils._rebuild_parameter`: a Parameter is its tensor."""
     if not isinstance(data, _PendingTensor):
-        raise _Refusal("it rebuilds a Parameter from something other than a tensor")
+        raise PickleRefusal("it rebuilds a Parameter from something other than a tensor")
     return data
 
 
@@ -287,7 +287,7 @@ class _StorageTable:
             raise ValueError("a persistent id is not a tuple")
         typename = pid[0].decode("ascii") if isinstance(pid[0], bytes) else pid[0]
         if typename != "storage":
-            raise _Refusal(f"it holds a persistent id of type {typename!r} (e.g. a pickled nn.Module)")
+            raise PickleRefusal(f"it holds a persistent id of type {typename!r} (e.g. a pickled nn.Module)")
         if len(pid) == 5:
             (_, storage_type, key, location, numel), view = pid, None
         elif len(pid) == 6:
@@ -295,7 +295,7 @@ class _StorageTable:
         else:
             raise ValueError(f"a storage persistent id has {len(pid)} fields")
         if not isinstance(storage_type, _StorageType):
-            raise _Refusal("a storage persistent id names something other than a storage type")
+            raise PickleRefusal("a storage persistent id names something other than a storage type")
         key = key.decode("ascii") if isinstance(key, bytes) else key
         if not (isinstance(key, str) and isinstance(location, (str, bytes)) and type(numel) is int
                 and numel >= 0):

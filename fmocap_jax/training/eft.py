@@ -63,7 +63,7 @@ from ..geometry.camera import CropInfo
 from ..errors import DatasetError
 from .body_losses import (BODY_KEYPOINT_NAMES, BODY_KEYPOINT_WEIGHTS, NUM_BODY_KEYPOINTS, NUM_SUPERVISED_ROTATIONS,
                           BodySample)
-from .datasets._io import read_image_bgr, read_json, require_dir
+from .datasets.readers import read_image_bgr, read_json, require_dir
 
 __all__ = ["EFT_CROP_BOX_UNIT", "SPIN24_TO_BODY25", "SPIN_NUM_JOINTS", "SPIN_NUM_OPENPOSE", "SPIN_OPENPOSE_NAMES",
            "EftEntry", "EftFits",

@@ -44,11 +44,11 @@ from __future__ import annotations
 import os
 import pathlib
 import sys
-import tempfile
 
 import numpy as np
 
 from fmocap_jax.body.skeleton import NUM_JOINTS, NUM_POSE_BASIS, PARENTS
+from fmocap_jax.files.atomic_files import atomic_write
 
 from ._common import mirror_points
 from .blendshapes import expression_directions, hand_pose_space, landmarks, mirror_hand_pose, shape_directions
@@ -100,20 +100,20 @@ def _build_arrays(seed: int) -> dict:
 def write_synthetic_smplx(path, seed: int = 0) -> pathlib.Path:
     """Generate the synthetic model for `seed` and write it to `path` as an SMPL-X-layout .npz.
 
-    The file is written to a temporary file in the same directory and moved into place, so readers never
-    see a partial file. Same seed, same arrays. Returns the path."""
+    Written atomically (`files.atomic_files.atomic_write`: readers never see a partial file). Same seed,
+    same arrays. Returns the path.
+
+    Raises:
+      OutputWriteError: the file cannot be written (one line naming it)."""
     path = pathlib.Path(path)
     arrays = _build_arrays(seed)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
+
+    def write(tmp: str) -> None:
+        with open(tmp, "wb") as fh:  # a file object: np.savez_compressed would add ".npz" to a name
             np.savez_compressed(fh, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+
+    atomic_write(path, write)
     return path
 
 

@@ -44,7 +44,7 @@ import numpy as np
 
 from ...errors import DatasetError
 from ..samples import NUM_HAND_KEYPOINTS, HandSample
-from . import _io
+from . import readers
 from .mano import MANO_POSE_SIZE, mano_pose_to_hand_pose
 
 __all__ = ["FREIHAND_SPLITS", "FREIHAND_VERSION_NAMES", "FreiHand", "project_to_pixels", "visible_in_image"]
@@ -87,7 +87,7 @@ def _json_array(path: Path, entry_shapes: Sequence[tuple[int, ...]], what: str) 
     Raises:
       DatasetError: missing or corrupt file, entries of another shape, or non-finite values.
     """
-    data = _io.read_json(path)
+    data = readers.read_json(path)
     if not isinstance(data, list):
         raise DatasetError(f"{path}: expected a JSON list of {what}, got a {type(data).__name__}")
     try:
@@ -141,10 +141,10 @@ class FreiHand:
         versions = available if versions is None else tuple(versions)
         if not versions or len(set(versions)) != len(versions) or not set(versions) <= set(available):
             raise ValueError(f"FreiHAND {split} versions must be distinct values of {available}, got {versions!r}")
-        self.root = _io.require_dir(Path(root), "FreiHAND root")
+        self.root = readers.require_dir(Path(root), "FreiHAND root")
         self.split = split
         self.versions = versions
-        self.image_dir = _io.require_dir(self.root / split / "rgb", f"FreiHAND {split} images")
+        self.image_dir = readers.require_dir(self.root / split / "rgb", f"FreiHAND {split} images")
 
         k_path, xyz_path = self.root / f"{split}_K.json", self.root / f"{split}_xyz.json"
         mano_path = self.root / f"{split}_mano.json"
@@ -183,9 +183,9 @@ class FreiHand:
         return self.image_dir / f"{int(self.image_ids[index]):08d}.jpg"
 
     def __getitem__(self, index: int) -> HandSample:
-        index = _io.dataset_index(index, len(self), f"FreiHAND {self.split}")
+        index = readers.dataset_index(index, len(self), f"FreiHAND {self.split}")
         annotation = int(self.annotation_ids[index])
-        image = _io.read_image_bgr(self.image_path(index))
+        image = readers.read_image_bgr(self.image_path(index))
         keypoints_3d = self._keypoints_3d[annotation]
         camera_matrix = self._camera_matrices[annotation]
         keypoints_2d = project_to_pixels(keypoints_3d, camera_matrix)

@@ -49,7 +49,7 @@ from scipy.spatial.transform import Rotation
 from ...errors import DatasetError
 from ...geometry.camera import UPRIGHT
 from ..samples import NUM_HAND_KEYPOINTS, HandSample
-from . import _io
+from . import readers
 from .freihand import project_to_pixels, visible_in_image
 from .mano import MANO_POSE_SIZE, mano_pose_to_hand_pose
 
@@ -90,7 +90,7 @@ def _meta_array(meta: dict, key: str, shape: tuple[int, ...], path: Path) -> np.
       DatasetError: present but not a numeric array of that shape.
     """
     value = meta.get(key)
-    return None if value is None else _io.numeric_array(value, shape, f"{path}: {key}", finite=False)
+    return None if value is None else readers.numeric_array(value, shape, f"{path}: {key}", finite=False)
 
 
 def _read_frame_list(path: Path) -> list[tuple[str, str]]:
@@ -145,9 +145,9 @@ class Ho3d:
         if split not in HO3D_SPLITS:
             raise ValueError(f"HO-3D split must be one of {HO3D_SPLITS} (the evaluation split has no 21-joint "
                              f"annotations), got {split!r}")
-        self.root = _io.require_dir(Path(root), "HO-3D root")
+        self.root = readers.require_dir(Path(root), "HO-3D root")
         self.split = split
-        self.split_dir = _io.require_dir(self.root / split, f"HO-3D {split} split")
+        self.split_dir = readers.require_dir(self.root / split, f"HO-3D {split} split")
         if not flat_hand_mean and mano_hands_mean is not None:
             mano_pose_to_hand_pose(np.zeros(45), flat_hand_mean=False, mano_hands_mean=mano_hands_mean)
 
@@ -159,7 +159,7 @@ class Ho3d:
         for sequence, frame in frames:
             sample_id = f"{sequence}/{frame}"
             path = self.split_dir / sequence / "meta" / f"{frame}.pkl"
-            meta = _io.read_pickle(path)
+            meta = readers.read_pickle(path)
             if not isinstance(meta, dict):
                 raise DatasetError(f"{path}: expected a dict of annotations, got a {type(meta).__name__}")
             hand_joints = _meta_array(meta, "handJoints3D", (NUM_HAND_KEYPOINTS, 3), path)
@@ -202,7 +202,7 @@ class Ho3d:
             raise DatasetError(f"{self.split_dir}: no sequence folders")
         frames = []
         for sequence_dir in sequence_dirs:
-            meta_dir = _io.require_dir(sequence_dir / "meta", f"HO-3D sequence {sequence_dir.name} annotations")
+            meta_dir = readers.require_dir(sequence_dir / "meta", f"HO-3D sequence {sequence_dir.name} annotations")
             frames.extend((sequence_dir.name, path.stem) for path in sorted(meta_dir.glob("*.pkl")))
         return frames
 
@@ -224,8 +224,8 @@ class Ho3d:
         raise DatasetError(f"image: no such file {rgb_dir / frame}.jpg or .png")
 
     def __getitem__(self, index: int) -> HandSample:
-        index = _io.dataset_index(index, len(self), f"HO-3D {self.split}")
-        image = _io.read_image_bgr(self.image_path(index))
+        index = readers.dataset_index(index, len(self), f"HO-3D {self.split}")
+        image = readers.read_image_bgr(self.image_path(index))
         keypoints_3d = self._keypoints_3d[index]
         camera_matrix = self._camera_matrices[index]
         keypoints_2d = project_to_pixels(keypoints_3d, camera_matrix)

@@ -25,7 +25,7 @@ import numpy as np
 
 from ...errors import DatasetError
 from ..samples import NUM_HAND_KEYPOINTS, HandSample, check_hand_sample
-from ._io import dataset_index, numeric_array, read_image_bgr, read_json, require_dir
+from .readers import dataset_index, numeric_array, read_image_bgr, read_json, require_dir
 
 __all__ = ["MPII_NZSL_SPLITS", "MpiiNzsl"]
 

@@ -57,7 +57,7 @@ import numpy as np
 
 from ...errors import DatasetError
 from ..samples import NUM_HAND_KEYPOINTS, HandSample, check_hand_sample
-from ._io import dataset_index, read_image_bgr, read_pickle, require_dir, require_file
+from .readers import dataset_index, read_image_bgr, read_pickle, require_dir, require_file
 
 __all__ = ["MTC_SPLITS", "Mtc", "MtcView", "PanopticCamera", "project_panoptic", "read_hand_check_file"]
 

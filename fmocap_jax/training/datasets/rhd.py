@@ -42,7 +42,7 @@ from ...body.skeleton import HAND_ORDER
 from ...errors import DatasetError
 from ...evaluation.metrics import OPENPOSE_MIDDLE_MCP, OPENPOSE_MIDDLE_PIP, OPENPOSE_WRIST, RHD_ORDER
 from ..samples import NUM_HAND_KEYPOINTS, HandSample, check_hand_sample
-from ._io import dataset_index, numeric_array, read_image_bgr, read_pickle, require_dir
+from .readers import dataset_index, numeric_array, read_image_bgr, read_pickle, require_dir
 
 __all__ = ["HAND_SELECTIONS", "RHD_IMAGE_SIZE", "RHD_SPLITS", "RHD_TO_OPENPOSE", "Rhd", "dominant_side_from_mask"]
 

@@ -22,7 +22,7 @@ from collections.abc import Hashable, Sequence
 import numpy as np
 
 from ..samples import HandDataset, HandSample
-from ._io import dataset_index
+from .readers import dataset_index
 
 __all__ = ["Subset", "split_by_group", "split_by_sample"]
 

@@ -49,7 +49,7 @@ from scipy.spatial.transform import Rotation
 from ...errors import DatasetError
 from ..hand_preprocess import wrist_from_palm
 from ..samples import NUM_HAND_KEYPOINTS, HandSample, check_hand_sample
-from ._io import dataset_index, read_image_bgr, require_dir, require_file
+from .readers import dataset_index, read_image_bgr, require_dir, require_file
 
 __all__ = [
     "BB_BASELINE_MM",

@@ -52,7 +52,7 @@ from ...geometry.render import render_mesh
 from ...geometry.rotation import axis_angle_to_matrix, matrix_to_axis_angle
 from ...body.skeleton import JOINT_NAMES
 from ..body_losses import BODY_KEYPOINT_JOINT_IDS, NUM_SUPERVISED_ROTATIONS, BodySample
-from ._io import dataset_index
+from .readers import dataset_index
 
 __all__ = ["MAX_ABS_BETA", "MAX_LEAN", "MAX_IMAGE_SIZE", "MIN_IMAGE_SIZE", "POSE_RANGES", "SyntheticBodies",
            "synthetic_body_sample"]

@@ -52,7 +52,7 @@ therefore the horizontally flipped right sample of the same index (`tests/test_s
 **Posing and rendering.** The body is posed so that the hand is exactly H's (`arm_pose_params`: the
 wrist's global rotation is `phi_h`, fingers and shape as given) while the arm follows it rigidly,
 bent at the wrist by a random `wrist_bend`; only the rendered vertices are skinned (`make_hand_rig`,
-`_pose_rig`: the hand model's vertices and, with `render_forearm`, the forearm's, ~1.5k of the
+`pose_rig`: the hand model's vertices and, with `render_forearm`, the forearm's, ~1.5k of the
 body's). On a model without pose correctives (the embedded one) the 21 keypoints equal
 `hand_forward`'s up to float rounding (tested to 1e-6 m); with an official model's correctives the
 five fingertip vertices may differ slightly (the correctives see the shoulder and wrist bend
@@ -82,15 +82,17 @@ from ....body.body_model import SmplxModel
 from ....body.hand_model import HandModel, make_hand_model
 from ....body.skeleton import HAND_ORDER
 from ...samples import NUM_HAND_KEYPOINTS, HandSample
-from .._io import dataset_index
+from ..readers import dataset_index
 
-from .config import (_MAX_SCENE_DRAWS, BACKGROUND_KINDS, DATASET_NAME, ORIENTATION_MODES, SKIN_TONES_BGR,
-                     VISIBILITY_MODES, SyntheticHandConfig)
+from .config import (BACKGROUND_KINDS, DATASET_NAME, ORIENTATION_MODES, SKIN_TONES_BGR, VISIBILITY_MODES,
+                     SyntheticHandConfig)
 from .rendering import SyntheticHandRender, crop_camera_matrix, project_points, render_hand, render_hand_scene
 from .rig import (HandRig, RestHandAxes, arm_pose_params, finger_joint_frames, forearm_vertex_ids, make_hand_rig,
                   palm_to_camera_rotation, rest_hand_axes, rest_hand_joints, wrist_joint_frame)
 from .scene import (HandScene, draw_hand_scene, mirror_hand_scene, random_background, sample_finger_pose,
                     sample_global_orient)
+
+_MAX_SCENE_DRAWS = 20  # renders of a sample before keeping one with too many occluded keypoints
 
 __all__ = [
     "BACKGROUND_KINDS",

@@ -1,4 +1,4 @@
-"""The synthetic hands' configuration: every range the generator draws from, and its constants."""
+"""The synthetic hands' configuration: every range the generator draws from, and the names it accepts."""
 
 from __future__ import annotations
 
@@ -7,8 +7,6 @@ import dataclasses
 import numpy as np
 
 from ....regressors.preprocess import HAND_MARGIN
-
-
 
 DATASET_NAME = "synthetic"
 
@@ -28,16 +26,6 @@ SKIN_TONES_BGR: tuple[tuple[float, float, float], ...] = (
 )
 """Base skin colours, (B, G, R) in 0..1, from very light to very dark."""
 
-# SMPL-X hand-pose order of the fingers: index, middle, pinky, ring (3 joints each), then thumb.
-_THUMB = slice(12, 15)
-_SPREAD_SIGN = (1.0, 0.0, -1.0, -1.0)  # index towards the thumb, ring and pinky away; middle either way
-_MIN_DEPTH_M = 0.01  # vertices closer to the camera plane than this are dropped from rendering
-_MAX_SCENE_DRAWS = 20  # renders of a sample before keeping one with too many occluded keypoints
-_MAX_ORIENTATION_DRAWS = 100  # redraws of orientation and wrist bend before keeping the last one
-_ARM_JOINTS = {"right": (17, 19), "left": (16, 18)}  # (shoulder, elbow) SMPL-X joints of each side
-
-# Child streams of a sample's generator, one per drawing step (fixed order: never reorder).
-_STREAMS = ("side", "pose", "betas", "orientation", "placement", "crop", "appearance", "background", "wrist")
 
 
 def _check_range(name: str, value, lo: float = -np.inf, hi: float = np.inf) -> None:

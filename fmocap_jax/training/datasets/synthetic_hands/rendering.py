@@ -12,9 +12,11 @@ from ....body.body_model import SmplxModel
 from ....geometry.render import rasterize
 from ...samples import NUM_HAND_KEYPOINTS, HandSample
 
-from .config import _MIN_DEPTH_M, DATASET_NAME, SyntheticHandConfig
-from .rig import HandRig, _pose_rig, _unit, arm_pose_params
+from .config import DATASET_NAME, SyntheticHandConfig
+from .rig import HandRig, arm_pose_params, pose_rig, unit_vectors
 from .scene import HandScene
+
+_MIN_DEPTH_M = 0.01  # vertices closer to the camera plane than this are dropped from rendering
 
 
 # ----------------------------------------------------------------------------------------------
@@ -147,7 +149,7 @@ def render_hand(
         ray = np.concatenate([pixel, np.ones((len(pixel), 1))], axis=1) @ np.linalg.inv(render_k).T
         normal *= np.where(np.einsum("pc,pc->p", normal, ray) > 0.0, -1.0, 1.0)[:, None]
         normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-20)
-        light = _unit(np.asarray(light_dir, np.float64))
+        light = unit_vectors(np.asarray(light_dir, np.float64))
         intensity = ambient + (1.0 - ambient) * np.maximum(normal @ light, 0.0)
         colour[covered] = 255.0 * intensity[:, None] * np.asarray(skin_bgr, np.float64)[None, :]
     mask = (face_id >= 0).astype(np.float32)
@@ -207,7 +209,7 @@ def render_hand_scene(
     mean = np.asarray(model.right_hand_mean if side == "right" else model.left_hand_mean, np.float32)
     params = arm_pose_params(model, side, np.asarray(scene.hand_pose, np.float32) - mean, scene.global_orient,
                              scene.wrist_bend, scene.betas)
-    vertices, joints = _pose_rig(model, rig._replace(vertex_ids=None, faces=None, joint_radii=None), params,
+    vertices, joints = pose_rig(model, rig._replace(vertex_ids=None, faces=None, joint_radii=None), params,
                                  jnp.asarray(rig.hand.origin_joint, jnp.int32))
     joints = np.asarray(joints, np.float64)
     translation = scene.centroid - joints.mean(axis=0)

@@ -27,16 +27,17 @@ from ....body.hand_model import HandModel, local_faces
 from ....geometry.rotation import axis_angle_to_matrix
 from ...samples import NUM_HAND_KEYPOINTS
 
-from .config import _ARM_JOINTS
-
 _OPENPOSE_WRIST, _OPENPOSE_INDEX1, _OPENPOSE_MIDDLE1, _OPENPOSE_PINKY1 = 0, 5, 9, 17
+_ARM_JOINTS = {side: (skeleton.JOINT_NAMES.index(f"{side}_shoulder"), skeleton.JOINT_NAMES.index(f"{side}_elbow"))
+               for side in skeleton.HAND_ORDER}  # (shoulder, elbow) SMPL-X joints of each side
 
 
 # ----------------------------------------------------------------------------------------------
 # The rest hand: joints, anatomical axes, palm orientation (load-time numpy)
 
 
-def _unit(vector: np.ndarray) -> np.ndarray:
+def unit_vectors(vector: np.ndarray) -> np.ndarray:
+    """(..., 3) vectors scaled to unit length (no guard: a zero vector gives NaN)."""
     return vector / np.linalg.norm(vector, axis=-1, keepdims=True)
 
 
@@ -59,12 +60,12 @@ def _palm_normal(joints: np.ndarray, side: str) -> np.ndarray:
     to_index = joints[..., _OPENPOSE_INDEX1, :] - joints[..., _OPENPOSE_WRIST, :]
     to_pinky = joints[..., _OPENPOSE_PINKY1, :] - joints[..., _OPENPOSE_WRIST, :]
     normal = np.cross(to_index, to_pinky) if side == "right" else np.cross(to_pinky, to_index)
-    return _unit(normal)
+    return unit_vectors(normal)
 
 
 def _finger_frame(bone: np.ndarray, palm: np.ndarray) -> np.ndarray:
     """Columns: flexion `b x n` (n: palm normal orthogonal to the unit bone b), abduction `-n`, twist `b`."""
-    palm_side = _unit(palm - (palm @ bone) * bone)
+    palm_side = unit_vectors(palm - (palm @ bone) * bone)
     return np.stack([np.cross(bone, palm_side), -palm_side, bone], axis=1)
 
 
@@ -75,7 +76,7 @@ def wrist_joint_frame(rest_joints: np.ndarray) -> np.ndarray:
     for the "bone" wrist -> middle1. Returns (3, 3) float64, model frame.
     """
     rest_joints = np.asarray(rest_joints, np.float64)
-    bone = _unit(rest_joints[_OPENPOSE_MIDDLE1] - rest_joints[_OPENPOSE_WRIST])
+    bone = unit_vectors(rest_joints[_OPENPOSE_MIDDLE1] - rest_joints[_OPENPOSE_WRIST])
     return _finger_frame(bone, _palm_normal(rest_joints, "right"))
 
 
@@ -107,12 +108,12 @@ def finger_joint_frames(rest_joints: np.ndarray) -> np.ndarray:
     for finger_index, finger in enumerate(smplx_order):
         first = openpose_finger[finger]
         for joint in range(3):
-            bone = _unit(rest_joints[first + joint + 1] - rest_joints[first + joint])
+            bone = unit_vectors(rest_joints[first + joint + 1] - rest_joints[first + joint])
             if finger != "thumb":
                 frame = _finger_frame(bone, palm)
             else:
                 target = rest_joints[_OPENPOSE_PINKY1] - rest_joints[first + joint]
-                across = _unit(target - (target @ bone) * bone)
+                across = unit_vectors(target - (target @ bone) * bone)
                 flexion = np.cross(bone, across)
                 # Rotating about -s * across moves the bone towards s * flexion; s: the palm's side.
                 palmar_sign = 1.0 if flexion @ palm >= 0.0 else -1.0
@@ -134,7 +135,7 @@ def palm_to_camera_rotation(rest_joints: np.ndarray) -> np.ndarray:
     """
     palm = _palm_normal(np.asarray(rest_joints, np.float64), "right")
     up = rest_joints[_OPENPOSE_MIDDLE1] - rest_joints[_OPENPOSE_WRIST]
-    up = _unit(up - (up @ palm) * palm)
+    up = unit_vectors(up - (up @ palm) * palm)
     source = np.stack([up, palm, np.cross(up, palm)], axis=1)
     target = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]]).T  # -y, -z, x
     return target @ source.T
@@ -160,7 +161,7 @@ def rest_hand_axes(model: SmplxModel) -> RestHandAxes:
     elbow, wrist = _ARM_JOINTS["right"][1], skeleton.WRIST_JOINTS["right"]
     return RestHandAxes(finger_frames=finger_joint_frames(rest), wrist_frame=wrist_joint_frame(rest),
                         palm_rotation=palm_to_camera_rotation(rest),
-                        forearm_direction=_unit(joints[elbow] - joints[wrist]))
+                        forearm_direction=unit_vectors(joints[elbow] - joints[wrist]))
 
 
 def _rest_joint_radii(model: SmplxModel, hand: HandModel) -> np.ndarray:
@@ -282,7 +283,7 @@ def arm_pose_params(model: SmplxModel, side: str, hand_pose_offset: np.ndarray, 
 
 
 @jax.jit
-def _pose_rig(model: SmplxModel, rig: HandRig, params: SmplxParams, origin_joint: jax.Array):
+def pose_rig(model: SmplxModel, rig: HandRig, params: SmplxParams, origin_joint: jax.Array):
     """`smplx_forward` restricted to the rig's vertices (the same steps: shape, pose correctives,
     forward kinematics, skinning). Returns the skinned vertices (Nr, 3) and the 21 keypoints (21, 3),
     relative to the origin joint; model frame, metres."""

@@ -11,8 +11,16 @@ from scipy.spatial.transform import Rotation
 
 from ....body.hand_model import MIRROR_AXIS_ANGLE_SIGNS
 
-from .config import _MAX_ORIENTATION_DRAWS, _SPREAD_SIGN, _STREAMS, _THUMB, SyntheticHandConfig
-from .rig import RestHandAxes, _unit
+from .config import SyntheticHandConfig
+from .rig import RestHandAxes, unit_vectors
+
+# SMPL-X hand-pose order of the fingers: index, middle, pinky, ring (3 joints each), then thumb.
+_THUMB = slice(12, 15)
+_SPREAD_SIGN = (1.0, 0.0, -1.0, -1.0)  # index towards the thumb, ring and pinky away; middle either way
+_MAX_ORIENTATION_DRAWS = 100  # redraws of orientation and wrist bend before keeping the last one
+
+# Child streams of a sample's generator, one per drawing step (fixed order: never reorder).
+_STREAMS = ("side", "pose", "betas", "orientation", "placement", "crop", "appearance", "background", "wrist")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -125,7 +133,7 @@ def _random_direction_in_cone(rng: np.random.Generator, axis: np.ndarray, half_a
     azimuth = rng.uniform(0.0, 2.0 * np.pi)
     sin_angle = np.sqrt(max(0.0, 1.0 - cos_angle ** 2))
     helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = _unit(np.cross(axis, helper))
+    e1 = unit_vectors(np.cross(axis, helper))
     e2 = np.cross(axis, e1)
     return cos_angle * axis + sin_angle * (np.cos(azimuth) * e1 + np.sin(azimuth) * e2)
 
