@@ -41,7 +41,6 @@ assembles the arrays and writes the file.
 
 from __future__ import annotations
 
-import os
 import pathlib
 import sys
 
@@ -49,6 +48,7 @@ import numpy as np
 
 from fmocap_jax.body.skeleton import NUM_JOINTS, NUM_POSE_BASIS, PARENTS
 from fmocap_jax.files.atomic_files import atomic_write
+from fmocap_jax.files.cache_folder import cache_root
 
 from ._common import mirror_points
 from .blendshapes import expression_directions, hand_pose_space, landmarks, mirror_hand_pose, shape_directions
@@ -121,8 +121,7 @@ def default_model_path() -> pathlib.Path:
     """The embedded synthetic model (seed 0), generated on first use under $FMOCAP_CACHE (else
     ~/.cache/fmocap_jax/); the file name carries GENERATOR_VERSION. Safe when processes race: each
     writes its own temporary file and atomically replaces the target."""
-    root = pathlib.Path(os.environ.get("FMOCAP_CACHE") or pathlib.Path.home() / ".cache" / "fmocap_jax")
-    path = root / f"smplx_synthetic_v{GENERATOR_VERSION}.npz"
+    path = cache_root() / f"smplx_synthetic_v{GENERATOR_VERSION}.npz"
     if not path.exists():
         print(f"fmocap_jax: building the embedded synthetic SMPL-X model in {path}", file=sys.stderr)
         write_synthetic_smplx(path, seed=0)
