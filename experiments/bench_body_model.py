@@ -16,7 +16,7 @@ which would flatter us. The two processes take turns, round by round (each waits
 runs), so that background load on this shared machine hits both alike; each figure is the median
 over rounds.
 
-Goals (issue 2): full forward >= 1.5x smplx at batch 1 and >= 2.5x at batch 64; joints-only
+Goals: full forward >= 1.5x smplx at batch 1 and >= 2.5x at batch 64; joints-only
 >= 20x and >= 50x smplx's full forward.
 """
 

@@ -1,4 +1,4 @@
-"""Benchmark of the integration module on the recovery setting (issue 4, section 6).
+"""Benchmark of the integration module on the recovery setting.
 
 A synthetic clip (`fmocap_jax.synthetic_clip`: plausible whole-body poses of the embedded model,
 2 px keypoint noise, regressor-like errors of ~15 degrees per joint and 30 degrees at the wrists),

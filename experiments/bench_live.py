@@ -17,7 +17,7 @@ clip's first frame), then the clip plays once. Latency: per processed frame, fro
 moment the paced reader took it from the file) to the end of its push to the page; its median and
 95th percentile over the processed frames after the first. frames/s: processed frames over the time
 between the first and the last push. dropped: frames the source delivered that were never
-processed (the newest frame always wins). Goal (issue 15): >= 10 frames/s and median latency under
+processed (the newest frame always wins). Goal: >= 10 frames/s and median latency under
 150 ms in copy-paste.
 
 Last line: one JSON object with keys `fps`, `latency_ms_median`, `latency_ms_p95`, `dropped`

@@ -6,7 +6,7 @@
         --sets stb:test rhd:evaluation mpii_nzsl:manual_test --data-root /data/hands --json
     python experiments/eval_hand.py --preset smoke          # the synthetic held-out set, no download
 
-Protocols (`fmocap_jax.evaluation`; `frankmocap-conventions.md` section 5): STB and RHD 3D AUC over
+Protocols (`fmocap_jax.evaluation`; `docs/frankmocap-conventions.md` §7): STB and RHD 3D AUC over
 20-50 mm, reported both ways (hand3d's slice of its 0-50 mm curve, and linspace(20, 50, 15)), after
 the named alignment (`--alignment hand3d`: root-relative, prediction scaled to the ground truth's
 middle-finger bone; `minimal_hand`); MPII+NZSL 2D AUC over 0-30 px in original-image pixels, no

@@ -1,7 +1,7 @@
 """Shared test helpers: random SMPL-X model files in the official layout, and file-format utilities.
 
 `random_smplx_arrays` makes random-valued arrays of the official shapes (see
-`shared/reference/smplx-format.md`); `write_smplx` writes them as `.npz` or `.pkl` the way the official
+`docs/smplx-format.md`); `write_smplx` writes them as `.npz` or `.pkl` the way the official
 files are written; `write_random_smplx` does both. The values are random but realistic in structure
 (a 1.7 m point cloud, valid faces, sparse skinning weights whose rows sum to 1, ...), so the reference
 `smplx` package loads these files like the real ones.

@@ -1,4 +1,5 @@
-"""The package layout: the paper's parts as packages, imports only downward, no cycles (issue 13)."""
+"""The package layout: the paper's parts as packages, imports only downward, no cycles, no
+private names taken from another module, no pointers outside the repository."""
 
 import ast
 import importlib

@@ -468,7 +468,7 @@ def test_copy_paste_with_networks(tmp_path, capsys, clip, network_files, embedde
 
 # --------------------------------------------------------------------------------------------------
 # What a new user meets: images of several sizes, a failed render, Ctrl-C, a truncated video,
-# checkpoint errors (issue 13)
+# checkpoint errors
 # --------------------------------------------------------------------------------------------------
 
 

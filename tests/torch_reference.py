@@ -1,5 +1,5 @@
 """Torch reference networks for the parity tests, written from the layouts in
-`shared/reference/frankmocap-conventions.md` (2.2, 2.4); nothing here is FrankMocap or SPIN code.
+`docs/frankmocap-conventions.md` (§1, §3); nothing here is FrankMocap or SPIN code.
 
 torchvision is not installed, so `ResNet50Trunk` re-creates torchvision's `resnet50` trunk (v1.5
 Bottleneck, stride on the 3x3 conv, no `fc`) with torchvision's attribute names, hence its

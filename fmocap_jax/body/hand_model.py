@@ -3,7 +3,7 @@
 A `HandModel` is the hand part of a `SmplxModel` for one side: a subset of the body mesh's vertices
 (the paper's rule: the vertices whose nearest joint is that side's wrist or one of its 15 finger
 joints, or FrankMocap's 778-vertex subset from `SMPLX_HAND_INFO.pkl`) and the body faces among them.
-The hand is posed the way FrankMocap's hand module poses it (`frankmocap-conventions.md` 2.2):
+The hand is posed the way FrankMocap's hand module poses it (`docs/frankmocap-conventions.md` §1):
 the whole SMPL-X body with `global_orient = 0` and every body joint at zero except the wrist, which
 gets the hand's global orientation `phi_h`; the fingers get `theta_h` (offsets from the model's mean
 hand unless `flat_hand_mean`) and the shape `beta_h` is the body's. Outputs are relative to the

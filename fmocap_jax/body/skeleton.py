@@ -1,7 +1,7 @@
 """The SMPL-X skeleton: joint names, the kinematic tree and the index sets that other modules share.
 
 Everything here is static structure (Python tuples and ints), never traced. Facts from
-`shared/reference/smplx-format.md` and `frankmocap-conventions.md`.
+`docs/smplx-format.md` and `docs/frankmocap-conventions.md`.
 """
 
 from __future__ import annotations

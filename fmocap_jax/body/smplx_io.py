@@ -1,6 +1,6 @@
 """Reading official SMPL-X model files (`.npz` / `.pkl`) into validated numpy arrays.
 
-The layout is described in `shared/reference/smplx-format.md`. `.npz` files are read with
+The layout is described in `docs/smplx-format.md`. `.npz` files are read with
 `allow_pickle=False`, and only the keys below (official v1.1 files also hold object arrays such as
 `joint2num`, which are never read). `.pkl` files go through `safe_pickle.safe_load_pickle`.
 

@@ -4,7 +4,7 @@ Plain numpy on evaluation results (never inside `jit`); every function is pure. 
 code these take a whole evaluation set at once, `(N, K, D)`: N samples, K keypoints, D = 2 (pixels)
 or 3 (any length unit; thresholds are in the same unit as the coordinates).
 
-Protocols (facts from `frankmocap-conventions.md` section 5; the code here is our own):
+Protocols (the reference implementations' facts: `docs/frankmocap-conventions.md` §7; the code here is our own):
 
 - **PCK / AUC** (hand3d's `EvalUtil`): for keypoint k, the Euclidean errors of the samples where it is
   visible; `PCK_k(t) = mean(err_k <= t)`; `AUC_k` is the trapezoid area of `PCK_k` over

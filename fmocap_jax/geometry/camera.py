@@ -2,7 +2,7 @@
 
 FrankMocap's regressors predict a weak-perspective camera `[s, tx, ty]` for their square input crop
 (224 x 224 pixels). The body camera (SPIN's) scales then translates, the hand camera translates
-then scales (reference: `frankmocap-conventions.md` section 2.6):
+then scales (`docs/frankmocap-conventions.md` §5):
 
     body:  u = h * (s * X + tx) + h        hand:  u = h * s * (X + tx) + h        (h = crop / 2)
            v = h * (s * Y + ty) + h               v = h * s * (Y + ty) + h

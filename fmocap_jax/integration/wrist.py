@@ -9,7 +9,7 @@ kinematics of the body chain,
     Γ:      R_wrist_local = G_p^T R_hand_global   (`wrist_global_to_local`)
     Γ^-1:   R_hand_global = G_p R_wrist_local     (`wrist_local_to_global`)
 
-(`frankmocap-conventions.md` 2.5, FrankMocap's `integration/copy_and_paste.py`). Forward kinematics
+(`docs/frankmocap-conventions.md` §4, FrankMocap's `integration/copy_and_paste.py`). Forward kinematics
 of the body with the converted wrist then gives back exactly the hand's orientation.
 
 Frames. The body module's global orientation `R0` is in the body crop's camera frame, the hand

@@ -1,7 +1,7 @@
 """One detected person in one frame: 2D keypoints and the body and hand boxes derived from them.
 
 Boxes are `(x, y, w, h)` in image pixels (x right, y down, top-left corner), FrankMocap's layout
-(`frankmocap-conventions.md` 2.3):
+(`docs/frankmocap-conventions.md` §2):
 
 * body box: the bounding box of the confident body keypoints, enlarged by 5% of its width / height
   on each side and clipped to the image (`bodymocap/body_bbox_detector.py`);

@@ -3,7 +3,7 @@
 `DIR/mocap/{frame}_prediction_result.pkl`, one per frame with people in it (FrankMocap writes none
 for a frame without a body; a person whose body crop was rejected is left out, where FrankMocap lists
 a None), holding what its `demo_frankmocap.py --save_pred_pkl` holds
-(`mocap_utils/demo_utils.py`, `integration/copy_and_paste.py`; `frankmocap-conventions.md` 2.5, 2.7),
+(`mocap_utils/demo_utils.py`, `integration/copy_and_paste.py`; `docs/frankmocap-conventions.md` §4, §6),
 with its types and shapes, so that its own reader (`demo/demo_visualize_prediction.py`) rebuilds the
 meshes from it:
 

@@ -12,8 +12,9 @@ For every detected person (paper section 4.1):
    `module_outputs`: the body network's wrists and palms, the hand networks' orientations, Γ of
    them, cameras, betas and crops).
 
-The networks run batched over all people of a chunk of frames, padded to a multiple of
-`BATCH_QUANTUM` crops so that a handful of compiled shapes serve every chunk.
+The networks and the landmark modules run batched over all people (or hands) of a chunk of frames,
+padded to `batch_bucket(n, BATCH_QUANTUM)`: 4, 8, 16, 32, ... items (a photo of 1-4 people: 4 bodies,
+of 5-8: 8; their hands 4, 8 or 16), so a handful of compiled programs serve every photo and chunk.
 
 The modules are pluggable (`NetworkRegressors.body_source` / `hand_source`, recorded in
 `summary.json`):
@@ -75,7 +76,8 @@ __all__ = [
 ]
 
 BATCH_QUANTUM = 4
-"""Network batches are padded to a multiple of this many crops."""
+"""The smallest batch of the modules (body crops, hand crops, landmark bodies and hands): batches
+are padded to `batch_bucket(n, BATCH_QUANTUM)` items."""
 
 
 def batch_bucket(n: int, quantum: int) -> int:
@@ -295,9 +297,9 @@ def module_outputs(body: BodyPrediction, left: HandPrediction, right: HandPredic
 
 
 def _padded(crops: list[np.ndarray]) -> np.ndarray:
+    """The crops stacked and zero-padded to `batch_bucket(len(crops), BATCH_QUANTUM)` (float32)."""
     n = len(crops)
-    size = -(-n // BATCH_QUANTUM) * BATCH_QUANTUM
-    batch = np.zeros((size, *crops[0].shape), np.float32)
+    batch = np.zeros((batch_bucket(n, BATCH_QUANTUM), *crops[0].shape), np.float32)
     batch[:n] = np.stack(crops)
     return batch
 

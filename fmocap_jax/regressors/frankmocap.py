@@ -1,7 +1,7 @@
 """FrankMocap's two regression networks as pure JAX functions: the hand module and the body module.
 
 Both are a ResNet-50 trunk (`fmocap_jax.regressors.resnet`) followed by iterative error feedback (paper section
-3.2-3.3; `frankmocap-conventions.md` 2.2 and 2.4):
+3.2-3.3; `docs/frankmocap-conventions.md` §1 and §3):
 
 * **Hand** (`HandRegressor`, FrankMocap's `H3DWEncoder`): a 224x224 **BGR** crop normalised as
   `(x/255 - 0.5)/0.5` -> trunk -> global average pool (2048) -> relu -> `fc1` (2048->1024) -> relu

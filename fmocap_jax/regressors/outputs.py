@@ -1,6 +1,6 @@
 """The regressors' raw outputs turned into model parameters and geometry in the crop and the image.
 
-`frankmocap-conventions.md` 2.2 (hand), 2.4 (body) and 2.6 (cameras).
+`docs/frankmocap-conventions.md` §1 (hand), §3 (body) and §5 (cameras).
 
 * **Hand**: the 61-vector `[s, tx, ty | wrist aa | 15 x 3 finger aa | 10 betas]` is a
   `HandPrediction` (`hand_prediction_from_vector`); `hand_prediction_geometry` poses the hand

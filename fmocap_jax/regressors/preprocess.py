@@ -1,6 +1,6 @@
 """Network input crops, with FrankMocap's integer arithmetic (numpy / OpenCV, load-time work).
 
-`frankmocap-conventions.md` 2.2 (hand) and 2.4 (body). Both return the crop and a
+`docs/frankmocap-conventions.md` §1 (hand) and §3 (body). Both return the crop and a
 `camera.CropInfo(scale_ratio, top_left)` that maps crop pixels back to the image
 (`camera.crop_to_image`): `image = crop / scale_ratio + top_left`.
 

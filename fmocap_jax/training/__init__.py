@@ -1,4 +1,4 @@
-"""Training the hand and body modules (issue 6; paper sections 3.2 and 4.1).
+"""Training the hand and body modules (paper sections 3.2 and 4.1).
 
 The layers, from the bottom:
 

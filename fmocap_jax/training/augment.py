@@ -29,7 +29,7 @@ turns the image *clockwise*; the image rotated by `a` and the 3D points rotated 
 same `a` project (orthographically, or by the weak-perspective camera) to the same pixels.
 Scale and translation leave 3D points unchanged (the weak-perspective camera absorbs them).
 
-Reference: `frankmocap-conventions.md` section 6 (the trajectory and PSF algorithm; IHMR's
+Reference: `docs/frankmocap-conventions.md` §8 (the trajectory and PSF algorithm; IHMR's
 augmentation ranges, which are the defaults here as the closest public evidence of FrankMocap's
 practice).
 """

@@ -1,4 +1,4 @@
-"""The body module's fine-tuning losses: SPIN's, with our SMPL-X (paper section 4.1; issue 6, section 6).
+"""The body module's fine-tuning losses: SPIN's, with our SMPL-X (paper section 4.1).
 
 The paper fine-tunes SPIN's HMR (`regressors.frankmocap.BodyRegressor`) with SMPL-X as the body model. The losses
 are SPIN's (`nkolot/SPIN: train/trainer.py`, `Trainer.train_step` and its `keypoint_loss`,

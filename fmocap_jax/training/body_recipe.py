@@ -1,4 +1,4 @@
-"""The body module's fine-tuning recipe as a resumable run (paper section 4.1; issue 6, section 6).
+"""The body module's fine-tuning recipe as a resumable run (paper section 4.1).
 
 The paper starts from SPIN's trained HMR with SMPL-X substituted for SMPL and fine-tunes it with SPIN's
 losses (`training.body_losses`) on EFT pseudo ground truth (`training.eft.EftFits`: pose and 2D

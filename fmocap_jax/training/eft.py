@@ -1,4 +1,4 @@
-"""EFT pseudo ground truth for the body module's fine-tuning (paper section 4.1; issue 6, section 6).
+"""EFT pseudo ground truth for the body module's fine-tuning (paper section 4.1).
 
 The paper fine-tunes the body module on EFT fits (Joo et al., Exemplar Fine-Tuning): SMPL parameters
 fitted to the 2D keypoint annotations of COCO, MPII, LSPet, paired with those keypoints. It uses the

@@ -1,4 +1,4 @@
-"""The hand module's training recipe as a resumable run (paper section 4.1; issue 6, sections 1 and 5).
+"""The hand module's training recipe as a resumable run (paper section 4.1).
 
 `HandTrainConfig` is one experiment (datasets and their sampling weights, augmentation switches,
 shape on/off, resolution, optimiser, schedule); `train_hand(config, run_dir, ...)` runs it with

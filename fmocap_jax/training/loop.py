@@ -1,4 +1,4 @@
-"""The generic training machinery (issue 6, section 1): state, one jit-compiled step, data parallelism.
+"""The generic training machinery: state, one jit-compiled step, data parallelism.
 
 A training run is a pure step `state, batch -> state, metrics` over explicit pytrees:
 

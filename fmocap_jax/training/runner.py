@@ -1,4 +1,4 @@
-"""One resumable training run in a folder: the loop around `loop.make_train_step` (issue 6, section 1).
+"""One resumable training run in a folder: the loop around `loop.make_train_step`.
 
     run_dir/config.json        the configuration, with its fingerprint (a resume must match it)
     run_dir/checkpoint.npz     the latest `TrainState` + data order (`checkpoints.py`), replaced atomically

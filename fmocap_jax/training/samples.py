@@ -1,4 +1,4 @@
-"""The one sample format every hand dataset loader produces (issue 6, section 2).
+"""The one sample format every hand dataset loader produces.
 
 A loader reads a dataset's official on-disk layout and yields `HandSample`s: one hand of one image,
 annotations already **in our hand skeleton's joint order** (OpenPose hand order, as

@@ -1,4 +1,4 @@
-"""Hand dataset loaders (issue 6): each reads its official layout into `training.samples.HandSample`.
+"""Hand dataset loaders: each reads its official layout into `training.samples.HandSample`.
 
 | name        | class        | folder under the data root | annotations                  |
 |-------------|--------------|----------------------------|------------------------------|

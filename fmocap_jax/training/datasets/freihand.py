@@ -1,4 +1,4 @@
-"""FreiHAND (Zimmermann et al., ICCV 2019) in its official v2 layout -> `HandSample`s (issue 6).
+"""FreiHAND (Zimmermann et al., ICCV 2019) in its official v2 layout -> `HandSample`s.
 
 Layout (`lmb-freiburg/freihand`: `README.md`, `utils/fh_utils.py`, `utils/model.py`, `eval.py`), `root` is
 the folder the `training/` and `evaluation/` folders branch off:

@@ -1,4 +1,4 @@
-"""HO-3D (Hampali et al., CVPR 2020), v2 and v3 layouts, training split -> `HandSample`s (issue 6).
+"""HO-3D (Hampali et al., CVPR 2020), v2 and v3 layouts, training split -> `HandSample`s.
 
 Layout (`shreyashampali/ho3d`: `README.md`, `vis_HO3D.py`, `utils/vis_utils.py`, `pred.py`), `root` is the
 folder `train/` and `evaluation/` branch off:

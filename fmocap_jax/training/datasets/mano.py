@@ -1,4 +1,4 @@
-"""MANO hand poses -> our hand pose convention (issue 6): pure numpy, load-time work.
+"""MANO hand poses -> our hand pose convention: pure numpy, load-time work.
 
 Facts this module relies on (checked against public sources, cited):
 
@@ -9,7 +9,7 @@ Facts this module relies on (checked against public sources, cited):
   `jointsMapManoToSimple` (`shreyashampali/ho3d`, `vis_HO3D.py`) say the same.
 * **SMPL-X's `right_hand_pose` / `left_hand_pose`** are in the same order (`skeleton.JOINT_NAMES`
   40-54: right_index1-3, right_middle1-3, right_pinky1-3, right_ring1-3, right_thumb1-3;
-  `shared/reference/smplx-format.md`: "the same order as MANO's 15 pose joints"). So the 45 finger
+  `docs/smplx-format.md`: the same order as MANO's 15 pose joints). So the 45 finger
   entries map one to one, no reordering.
 * **Mean hand.** A MANO pose is either absolute (`flat_hand_mean=True`: zero is the flat hand) or an
   offset from MANO's `hands_mean` (`flat_hand_mean=False`: the rotations applied are

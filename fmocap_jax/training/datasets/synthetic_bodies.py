@@ -1,4 +1,4 @@
-"""Synthetic body crops with complete annotations: the body fine-tuning's smoke data (issue 6, section 6).
+"""Synthetic body crops with complete annotations: the body fine-tuning's smoke data.
 
 `SyntheticBodies(model, num_samples, seed)` is a sized, indexable collection of `training.body_losses.
 BodySample`s. Sample `i` is a pure function of `(seed, i)` (`synthetic_body_sample`): its random numbers

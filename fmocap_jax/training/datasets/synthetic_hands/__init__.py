@@ -1,4 +1,4 @@
-"""A synthetic, fully annotated hand dataset rendered from the body model's hand (issue 6; no download).
+"""A synthetic, fully annotated hand dataset rendered from the body model's hand (no download).
 
 `SyntheticHands` implements `training.samples.HandDataset`: sample `i` is a pure function of
 `(seed, i)`, drawn from `np.random.default_rng([seed, i])` and rendered on demand. Each sample is
