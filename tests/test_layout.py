@@ -4,6 +4,7 @@ private names taken from another module, no pointers outside the repository."""
 import ast
 import importlib
 import pkgutil
+import re
 from pathlib import Path
 
 import fmocap_jax
@@ -113,3 +114,83 @@ def test_no_import_cycles():
 def test_every_module_imports():
     for info in pkgutil.walk_packages(fmocap_jax.__path__, "fmocap_jax."):
         importlib.import_module(info.name)
+
+
+def _is_private(name: str) -> bool:
+    return name.startswith("_") and not name.startswith("__")
+
+
+def _is_module(name: str) -> bool:
+    path = PACKAGE.parent / name.replace(".", "/")
+    return path.is_dir() or path.with_suffix(".py").exists()
+
+
+def _private_imports(module: str, path: Path) -> list[str]:
+    """The private names `module` takes from other fmocap_jax modules: a name with a leading underscore
+    imported (`from X import _name`) or read as an attribute of an imported module (`X._name`), and
+    private modules (`_name.py`) imported from outside their own package."""
+    package = module if path.name == "__init__.py" else module.rsplit(".", 1)[0]
+
+    def outside_private_module(target: str) -> bool:
+        parts = target.split(".")
+        return any(_is_private(part) and not (package + ".").startswith(".".join(parts[:i]) + ".")
+                   for i, part in enumerate(parts))
+
+    found, bound = [], {}
+    tree = ast.parse(path.read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - (node.level - 1)]
+                target = ".".join(base + ([node.module] if node.module else []))
+            else:
+                target = node.module or ""
+            if not (target == "fmocap_jax" or target.startswith("fmocap_jax.")):
+                continue
+            for alias in node.names:
+                full = f"{target}.{alias.name}"
+                if _is_module(full):
+                    bound[alias.asname or alias.name] = full
+                    private = outside_private_module(full)
+                else:
+                    private = _is_private(alias.name) or outside_private_module(target)
+                if private:
+                    found.append(f"{module}: {full}")
+        elif isinstance(node, ast.Import):
+            for alias in node.names:
+                if alias.name.startswith("fmocap_jax"):
+                    bound[alias.asname or alias.name] = alias.name
+                    if outside_private_module(alias.name):
+                        found.append(f"{module}: {alias.name}")
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and node.value.id in bound \
+                and _is_private(node.attr):
+            found.append(f"{module}: {bound[node.value.id]}.{node.attr}")
+    return found
+
+
+def test_no_private_names_cross_modules():
+    """A leading underscore means "this module's own": no other module imports it (a name you share
+    is public, in the `__all__` of its module). A private module (`_common.py`) is its package's own:
+    modules of that package (and of its subpackages) may import it, nothing outside."""
+    found = [hit for module, path in _modules() for hit in _private_imports(module, path)]
+    assert found == []
+
+
+# Pointers that lead nowhere for a reader of this repository: an issue number, or a document that is
+# not in it (the conventions and formats the code relies on are in docs/).
+_DANGLING = re.compile(r"\bissues?\s+#?\d|shared/(?:reference|style|paper)\b|\.\./shared\b"
+                       r"|(?<!docs/)\b(?:frankmocap-conventions|smplx-format|mediapipe)\.md\b", re.IGNORECASE)
+
+
+def test_no_pointers_outside_the_repository():
+    root = PACKAGE.parent
+    dangling = []
+    for folder in ("fmocap_jax", "experiments", "tests"):
+        for path in sorted((root / folder).rglob("*.py")):
+            for number, line in enumerate(path.read_text().splitlines(), 1):
+                if _DANGLING.search(line):
+                    dangling.append(f"{path.relative_to(root)}:{number}: {line.strip()}")
+    assert dangling == []
+    for page in ("frankmocap-conventions", "smplx-format"):  # where the code's docstrings point
+        assert (root / "docs" / f"{page}.md").is_file(), page

@@ -78,7 +78,7 @@ def test_zidane_two_people(found):
     assert len(people) == 2
     _assert_distinct(people)
     noses = _noses(people)
-    np.testing.assert_allclose(noses[:, 0], [600, 1000], atol=60)  # mediapipe.md: x ~ 600 and ~ 1000
+    np.testing.assert_allclose(noses[:, 0], [600, 1000], atol=60)  # the two men's noses, measured: x ~ 600 and ~ 1000
     assert 300 <= noses[0, 1] <= 400 and 150 <= noses[1, 1] <= 260
     for person in people:
         _assert_facing_camera(person)

@@ -44,7 +44,8 @@ CONFIDENCE_THRESHOLD = 0.05
 
 class WorldLandmarks(NamedTuple):
     """A detector's 3D landmarks of one person, metres, in MediaPipe's world frames (axes of an
-    OpenCV camera: x to the image's right, y down, z away from the camera; `mediapipe.md`)."""
+    OpenCV camera: x to the image's right, y down, z away from the camera; measured on scikit-image's
+    astronaut, who faces the camera: her nose 0.61 m above her hips and 0.27 m in front of them)."""
 
     pose: np.ndarray
     """(33, 4) float64 `(x, y, z, visibility)`: MediaPipe's pose world landmarks, origin at the
