@@ -182,3 +182,39 @@ def test_gradient_with_respect_to_a_weight(embedded_model_path):
     assert abs(fd) > 1e-5
     for adjoint, grad in grads.items():
         assert abs(grad - fd) <= 1e-3 * abs(fd), (adjoint, grad, fd)
+
+
+def test_prior_terms_are_the_objectives_formulas(model):
+    """Each F_pri function of `objective` against its formula, written out here."""
+    from fmocap_jax.body import skeleton
+    from fmocap_jax.integration import objective
+
+    rng = np.random.default_rng(0)
+    w = FitWeights(body_pose=4.0, hand_pose=9.0, hand_orient=16.0, shape=3.0, shape_regularizer=1.0,
+                   joint_limits=25.0)
+    # body pose: 2 (theta - theta_b) over the global orientation and the body joints but the wrists
+    prior = fj.SmplxParams(*(jnp.asarray(rng.normal(size=np.shape(a)), jnp.float32) for a in fj.SmplxParams.zeros(model)))
+    orient, pose = prior.global_orient + 0.5, prior.body_pose.at[np.array(objective.WRIST_POSE_ROWS)].add(1.0)
+    pose = pose.at[skeleton.JOINT_NAMES.index("left_elbow") - 1].add(0.25)
+    body = np.asarray(objective.body_pose_prior(w, orient, pose, prior))
+    assert body.shape == (20, 3)
+    np.testing.assert_allclose(np.sort(np.abs(body).ravel()), [0.0] * 54 + [0.5] * 3 + [1.0] * 3, atol=1e-6)
+    # hand pose: 3 (z + (theta_init - theta_h) B^T)
+    bases = jnp.asarray(np.linalg.qr(rng.normal(size=(45, 6)))[0].T[None].repeat(2, 0), jnp.float32)
+    z, init, hand = (jnp.asarray(rng.normal(size=s), jnp.float32) for s in ((2, 6), (2, 15, 3), (2, 15, 3)))
+    want = 3.0 * (np.asarray(z) + np.einsum("hp,hkp->hk", np.asarray(init - hand).reshape(2, 45), np.asarray(bases)))
+    np.testing.assert_allclose(np.asarray(objective.hand_pose_prior(w, z, init, hand, bases)), want, atol=1e-5)
+    # hand orientation: 4 (G - R) for a hand that was found, 0 for the other
+    g, r = (jnp.asarray(rng.normal(size=(2, 3, 3)), jnp.float32) for _ in range(2))
+    orient_r = np.asarray(objective.hand_orient_prior(w, g, r, jnp.array([True, False])))
+    np.testing.assert_allclose(orient_r, [4.0 * np.asarray(g - r)[0], np.zeros((3, 3))], atol=1e-6)
+    # shape: |r|^2 = w_s |beta - beta_b|^2 + w_sr |beta|^2 up to a constant
+    beta_b, b1, b2 = (rng.normal(size=10) for _ in range(3))
+    cost = lambda b: float(jnp.sum(objective.shape_prior(w, jnp.asarray(b, jnp.float32), jnp.asarray(beta_b, jnp.float32)) ** 2))  # noqa: E731
+    direct = lambda b: 3.0 * np.sum((b - beta_b) ** 2) + np.sum(b ** 2)  # noqa: E731
+    assert np.isclose(cost(b1) - cost(b2), direct(b1) - direct(b2), rtol=1e-4)
+    # joint limits: 5 times the overshoot, here a knee bent 0.1 rad past its limit
+    knee, axis, _, upper = objective.JOINT_LIMITS[0]
+    full = jnp.zeros((55, 3), jnp.float32).at[knee, axis].set(upper + 0.1)
+    limits = np.asarray(objective.joint_limit_prior(w, full))
+    np.testing.assert_allclose(limits, np.eye(len(objective.JOINT_LIMITS))[0] * 0.5, atol=1e-5)

@@ -21,6 +21,12 @@ F_pri, the regressors' outputs as a prior, a shape regulariser and joint-angle l
                    (the sum of closeness to the body module's beta and a pull toward zero)
     joint limits   sqrt(w_lim) (relu(lo - a) + relu(a - hi))  per limited axis-angle component a
 
+Each term is one function here, the only place it is written: `keypoint_residuals` (F_2d, or
+`keypoint_residuals_from_joints` given the model keypoints), `body_pose_prior`, `hand_pose_prior`,
+`hand_orient_prior`, `shape_prior` and `joint_limit_prior`. `optimize` stacks them into the
+solver's residual vector and differentiates them (its closed-form Jacobian composes the same
+functions with the kinematics' derivatives).
+
 The fingers are fitted in `k` coordinates per hand: `theta_hand = theta_init + z B` with `B` the
 model's first k hand-PCA components (`hands_components*`, orthonormal rows) or, for k = 45, the
 identity. The hand-pose prior is written in those coordinates (the projection of the distance to
@@ -45,6 +51,7 @@ from jaxtyping import Array, Float
 
 from ..body import skeleton
 from ..body.body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
+from ..body.skeleton import HAND_ORDER
 from ..geometry.camera import CropInfo, image_to_crop, project_body_weak_perspective
 from .keypoints import KeypointSet
 from .kinematics import fitting_keypoints
@@ -53,8 +60,13 @@ __all__ = [
     "FitWeights",
     "JOINT_LIMITS",
     "KeypointObservation",
+    "WRIST_POSE_ROWS",
     "as_weight",
+    "body_pose_prior",
     "geman_mcclure",
+    "hand_orient_prior",
+    "hand_pose_prior",
+    "joint_limit_prior",
     "joint_limit_residuals",
     "keypoint_residuals",
     "keypoint_residuals_from_joints",
@@ -63,6 +75,7 @@ __all__ = [
     "reprojection_errors",
     "safe_sqrt",
     "sanitize_observation",
+    "shape_prior",
 ]
 
 
@@ -190,6 +203,58 @@ def joint_limit_residuals(full_pose: Float[Array, "55 3"]) -> Float[Array, "L"]:
     a = full_pose[joints, comps]
     return jax.nn.relu(lo - a) + jax.nn.relu(a - hi)
 
+
+WRIST_POSE_ROWS: tuple[int, ...] = tuple(skeleton.WRIST_JOINTS[side] - 1 for side in HAND_ORDER)
+"""`body_pose` rows of the wrists (`HAND_ORDER`), which the body-pose prior leaves free."""
+
+_BODY_PRIOR_ROWS = np.array([r for r in range(skeleton.NUM_BODY_JOINTS) if r not in WRIST_POSE_ROWS])
+
+
+def body_pose_prior(
+    weights: FitWeights, global_orient: Float[Array, "3"], body_pose: Float[Array, "21 3"], prior: SmplxParams
+) -> Float[Array, "20 3"]:
+    """`sqrt(w_bp) (theta_w - theta_b)`: the global orientation and the body joints but the wrists
+    (axis-angle, radians) against the body module's (`prior`). Row 0 the global orientation."""
+    body = jnp.concatenate([global_orient[None], body_pose[_BODY_PRIOR_ROWS]])
+    body_prior = jnp.concatenate([prior.global_orient[None], prior.body_pose[_BODY_PRIOR_ROWS]])
+    return safe_sqrt(weights.body_pose) * (body - body_prior)
+
+
+def hand_pose_prior(
+    weights: FitWeights, coords: Float[Array, "2 k"], init_hand_pose: Float[Array, "2 15 3"],
+    prior_hand_pose: Float[Array, "2 15 3"], bases: Float[Array, "2 k 45"],
+) -> Float[Array, "2 k"]:
+    """`sqrt(w_hp) (z + (theta_init - theta_h) B^T)` per hand (`HAND_ORDER`): the fitted finger
+    coordinates `coords` (the fingers are `theta_init + z B`) against the hand module's pose
+    `prior_hand_pose`, projected on the span of the basis `B` (orthonormal rows)."""
+    start = (init_hand_pose - prior_hand_pose).reshape(2, -1)
+    return safe_sqrt(weights.hand_pose) * (coords + jnp.einsum("hp,hkp->hk", start, bases))
+
+
+def hand_orient_prior(
+    weights: FitWeights, wrist_rotmats: Float[Array, "2 3 3"], target_rotmats: Float[Array, "2 3 3"],
+    hands_used: Float[Array, "2"],
+) -> Float[Array, "2 3 3"]:
+    """`sqrt(w_ho) (G_wrist - R(phi_h))` per hand (`HAND_ORDER`): the wrists' global rotations
+    against the hand modules' (camera frame), zero for a hand without a prediction (`hands_used`
+    False). Linear in `wrist_rotmats`."""
+    scale = safe_sqrt(weights.hand_orient) * jnp.asarray(hands_used, wrist_rotmats.dtype)
+    return scale[:, None, None] * (wrist_rotmats - target_rotmats)
+
+
+def shape_prior(weights: FitWeights, betas: Float[Array, "B"], prior_betas: Float[Array, "B"]) -> Float[Array, "B"]:
+    """`sqrt(w_s + w_sr) (beta_w - beta*)`, `beta* = w_s beta_b / (w_s + w_sr)`: closeness to the
+    body module's betas (`prior_betas`) and a pull toward zero in one residual (equal to their sum
+    up to a constant); zero where both weights are."""
+    total = weights.shape + weights.shape_regularizer
+    target = jnp.where(total > 0, weights.shape / jnp.where(total > 0, total, 1.0), 0.0) * prior_betas
+    return safe_sqrt(total) * (betas - target)
+
+
+def joint_limit_prior(weights: FitWeights, full_pose: Float[Array, "55 3"]) -> Float[Array, "L"]:
+    """`sqrt(w_lim) (relu(lo - a) + relu(a - hi))` for each `JOINT_LIMITS` row of the full pose
+    (mean hand included, axis-angle radians)."""
+    return safe_sqrt(weights.joint_limits) * joint_limit_residuals(full_pose)
 
 
 def keypoint_residuals(

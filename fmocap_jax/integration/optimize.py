@@ -41,7 +41,6 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import lineax as lx
-import numpy as np
 import optimistix as optx
 from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, Bool, Float, Int
@@ -56,11 +55,14 @@ from .kinematics import keypoints_3d, keypoints_jvp
 from .objective import (
     FitWeights,
     KeypointObservation,
-    joint_limit_residuals,
+    body_pose_prior,
+    hand_orient_prior,
+    hand_pose_prior,
+    joint_limit_prior,
     keypoint_residuals,
     keypoint_residuals_from_joints,
     mean_reprojection_px,
-    safe_sqrt,
+    shape_prior,
 )
 from ..body.skeleton import HAND_ORDER
 from .wrist import wrist_global_rotmats
@@ -72,7 +74,6 @@ LM_STEPS = 20
 """Levenberg-Marquardt steps, as in the paper ("20 iterations in all our experiments")."""
 
 _NUM_HAND_POSE = 3 * skeleton.NUM_HAND_JOINTS  # 45
-_WRIST_ROWS = tuple(skeleton.WRIST_JOINTS[s] - 1 for s in HAND_ORDER)  # body_pose rows of the wrists
 
 
 class FitConfig(eqx.Module):
@@ -167,47 +168,38 @@ def _unpack(problem: _Problem, y: FitVariables, fit_shape: bool) -> SmplxParams:
                          right_hand_pose=right, betas=y.betas if fit_shape else init.betas)
 
 
-def _prior_residuals(y: FitVariables, problem: _Problem, config: FitConfig) -> dict[str, Array]:
-    """The F_pri terms that are (piecewise) linear in the variables; differentiated by `jax.jacfwd`."""
-    w = problem.weights
-    model, prior = problem.model, problem.prior
-    residuals = {}
-    keep = np.array([r for r in range(skeleton.NUM_BODY_JOINTS) if r not in _WRIST_ROWS])
-    body = jnp.concatenate([y.global_orient[None], y.body_pose[keep]])
-    body_prior = jnp.concatenate([prior.params.global_orient[None], prior.params.body_pose[keep]])
-    residuals["body_pose"] = safe_sqrt(w.body_pose) * (body - body_prior)
+def _hand_poses(params: SmplxParams) -> Array:
+    """(2, 15, 3) the hand poses in `HAND_ORDER`."""
+    return jnp.stack([params.left_hand_pose, params.right_hand_pose])
 
+
+def _prior_terms(y: FitVariables, problem: _Problem, config: FitConfig) -> dict[str, Array]:
+    """The F_pri terms that are (piecewise) linear in the variables (`objective`'s functions),
+    switched by `config`; differentiated by `jax.jacfwd`."""
+    w, init, prior = problem.weights, problem.init.params, problem.prior.params
+    terms = {"body_pose": body_pose_prior(w, y.global_orient, y.body_pose, prior)}
     if config.hand_pose_dims:
-        start = jnp.stack([(problem.init.params.left_hand_pose - prior.params.left_hand_pose).reshape(-1),
-                           (problem.init.params.right_hand_pose - prior.params.right_hand_pose).reshape(-1)])
-        z = jnp.stack([y.left_hand, y.right_hand])
-        residuals["hand_pose"] = safe_sqrt(w.hand_pose) * (z + jnp.einsum("hp,hkp->hk", start, problem.bases))
-
+        terms["hand_pose"] = hand_pose_prior(w, jnp.stack([y.left_hand, y.right_hand]), _hand_poses(init),
+                                             _hand_poses(prior), problem.bases)
     if config.fit_shape:
-        total = w.shape + w.shape_regularizer
-        target = jnp.where(total > 0, w.shape / jnp.where(total > 0, total, 1.0), 0.0) * prior.params.betas
-        residuals["shape"] = safe_sqrt(total) * (y.betas - target)
-
+        terms["shape"] = shape_prior(w, y.betas, prior.betas)
     if config.joint_limits:
-        pose = full_pose(model, _unpack(problem, y, config.fit_shape))
-        residuals["joint_limits"] = safe_sqrt(w.joint_limits) * joint_limit_residuals(pose)
-    return residuals
+        terms["joint_limits"] = joint_limit_prior(w, full_pose(problem.model, _unpack(problem, y, config.fit_shape)))
+    return terms
 
 
-def _hand_orient_scale(problem: _Problem, dtype) -> Array:
-    """(2,) weight of each hand's orientation residual: 0 for a hand without a prediction."""
-    return safe_sqrt(problem.weights.hand_orient) * jnp.asarray(problem.prior.hands_used, dtype)
+def _hand_orient_term(problem: _Problem, wrist_rotmats: Array) -> Array:
+    return hand_orient_prior(problem.weights, wrist_rotmats, problem.target_wrists, problem.prior.hands_used)
 
 
 def _residual_terms(y: FitVariables, problem: _Problem, config: FitConfig) -> dict[str, Array]:
     """Every residual term of the objective by name (values only, plain autodiff-able code)."""
     params = _unpack(problem, y, config.fit_shape)
-    residuals = _prior_residuals(y, problem, config)
+    residuals = _prior_terms(y, problem, config)
     residuals["keypoints"] = keypoint_residuals(problem.model, params, y.camera, problem.observation,
                                                 problem.weights, config.keypoints, config.robust)
     if config.hand_orient:
-        scale = _hand_orient_scale(problem, params.body_pose.dtype)[:, None, None]
-        residuals["hand_orient"] = scale * (wrist_global_rotmats(params) - problem.target_wrists)
+        residuals["hand_orient"] = _hand_orient_term(problem, wrist_global_rotmats(params))
     return residuals
 
 
@@ -250,16 +242,17 @@ def _residuals_and_jacobian(y: FitVariables, problem: _Problem, config: FitConfi
     r_kp, d_kp = jax.vmap(lambda tp, tc: jax.jvp(keypoint_terms, (kin.points, y.camera), (tp, tc)),
                           out_axes=(None, 0))(points_t, basis[:, 3:])  # d_kp (6, K, 2)
     camera_t = jax.jacfwd(lambda z: unravel(z).camera)(flat)  # (3, n)
-    jacobians, residuals = _value_and_jacfwd(lambda z: _prior_residuals(unravel(z), problem, config), flat)
+    jacobians, residuals = _value_and_jacfwd(lambda z: _prior_terms(unravel(z), problem, config), flat)
     residuals["keypoints"] = r_kp
     jacobians["keypoints"] = (jnp.einsum("ikr,kin->krn", d_kp[:3], kin.d_points)
                               + jnp.einsum("ikr,in->krn", d_kp[3:], camera_t))
     if config.hand_orient:
-        scale = _hand_orient_scale(problem, flat.dtype)[:, None, None]
-        residuals["hand_orient"] = scale * (kin.rotations - problem.target_wrists)
-        # d G / dz = skew(w) G, w the wrists' angular velocities (2, 3, n).
+        # d G / dz = skew(w) G, w the wrists' angular velocities (2, 3, n); the term is linear in G.
         spin = jax.vmap(jax.vmap(skew, in_axes=-1, out_axes=-1))(kin.angular_velocity)  # (2, 3, 3, n)
-        jacobians["hand_orient"] = scale[..., None] * jnp.einsum("hxyn,hyz->hxzn", spin, kin.rotations)
+        rotations_t = jnp.einsum("hxyn,hyz->hxzn", spin, kin.rotations)
+        residuals["hand_orient"], jacobians["hand_orient"] = jax.vmap(
+            lambda t: jax.jvp(lambda g: _hand_orient_term(problem, g), (kin.rotations,), (t,)),
+            in_axes=-1, out_axes=(None, -1))(rotations_t)
     return _stack_terms(residuals), _stack_terms(jacobians, trailing=1)
 
 
