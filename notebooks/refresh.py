@@ -3,7 +3,8 @@
     .venv/bin/python notebooks/refresh.py                 # every notebook here
     .venv/bin/python notebooks/refresh.py 04_real_photos  # some (names with or without .ipynb)
 
-Each runs in a fresh kernel in a scratch folder (what it writes is thrown away) and is written back in
+Each runs in its full configuration (`FMOCAP_NOTEBOOK_QUICK` unset: the test suite sets it for the
+notebooks' small runs), in a fresh kernel in a scratch folder (what it writes is thrown away) and is written back in
 place with its outputs, the run's timing metadata left out so that a refresh that changes nothing
 shows no diff beyond the outputs. A notebook over `MAX_BYTES` with its outputs is refused (one line,
 exit 1): draw its pictures smaller. A notebook that fails is left as it was (exit 1, the cell named).
@@ -11,6 +12,7 @@ exit 1): draw its pictures smaller. A notebook that fails is left as it was (exi
 
 from __future__ import annotations
 
+import os
 import sys
 import tempfile
 import time
@@ -21,6 +23,8 @@ MAX_BYTES = 1_000_000
 """The most a notebook with its outputs may weigh (the issue: each under 1 MB)."""
 TIMEOUT_S = 1200
 """The most one cell may take."""
+QUICK_VARIABLE = "FMOCAP_NOTEBOOK_QUICK"
+"""Picks a notebook's small configuration (the test suite's); removed here, so the full run is stored."""
 
 
 def _clean(notebook) -> None:
@@ -57,6 +61,7 @@ def refresh(path: Path) -> tuple[int, float]:
 
 
 def main(argv: list[str]) -> int:
+    os.environ.pop(QUICK_VARIABLE, None)  # the kernels inherit the environment: store the full runs
     names = [a if a.endswith(".ipynb") else f"{a}.ipynb" for a in argv]
     paths = [HERE / n for n in names] if names else sorted(HERE.glob("*.ipynb"))
     missing = [p.name for p in paths if not p.is_file()]

@@ -1,6 +1,9 @@
 """Every notebook under notebooks/ runs top to bottom (a notebook that no longer runs fails the build),
 some notebooks' printed results are checked (`CHECKS`; the newer ones end with their own asserts),
-and every notebook is stored with its outputs (`make notebooks`), pictures included, under 1 MB."""
+and every notebook is stored with its outputs (`make notebooks`), pictures included, under 1 MB.
+
+The suite runs them in their small configuration (`QUICK_VARIABLE` set: a notebook's parameters cell
+shrinks frames, steps and seeds; every cell still runs), the stored outputs are the full run's."""
 
 import re
 from pathlib import Path
@@ -10,6 +13,8 @@ import pytest
 from nbclient import NotebookClient
 
 NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
+QUICK_VARIABLE = "FMOCAP_NOTEBOOK_QUICK"
+"""Set to 1 in a notebook's kernel: its parameters cell picks the small configuration."""
 
 
 def _table_rows(text: str, columns: int) -> dict[str, list[float]]:
@@ -71,9 +76,10 @@ SECOND_FILE = ("02_integration.ipynb", "04_real_photos.ipynb", "06_ablation.ipyn
 (`--dist loadfile`), so the ~20 minutes of notebooks are split over two files of about equal time."""
 
 
-def run_notebook(path: Path, tmp_path: Path) -> None:
-    """Execute a copy of the notebook in a fresh kernel (cwd `tmp_path`); no cell may fail, and its
-    `CHECKS` entry (if any) must hold."""
+def run_notebook(path: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Execute a copy of the notebook in a fresh kernel (cwd `tmp_path`, `QUICK_VARIABLE` set: the
+    small configuration); no cell may fail, and its `CHECKS` entry (if any) must hold."""
+    monkeypatch.setenv(QUICK_VARIABLE, "1")  # the kernel inherits this process's environment
     notebook = nbformat.read(path, as_version=4)
     NotebookClient(notebook, timeout=600, kernel_name="python3",
                    resources={"metadata": {"path": str(tmp_path)}}).execute()
@@ -87,5 +93,5 @@ def run_notebook(path: Path, tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("path", [p for p in NOTEBOOKS if p.name not in SECOND_FILE], ids=lambda p: p.name)
 @pytest.mark.timeout(1800)  # a whole notebook (05 took 13 min in a fresh clone under double load); a cell: 600 s
-def test_notebook_runs(path, tmp_path):
-    run_notebook(path, tmp_path)
+def test_notebook_runs(path, tmp_path, monkeypatch):
+    run_notebook(path, tmp_path, monkeypatch)
