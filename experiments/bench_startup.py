@@ -1,8 +1,10 @@
 """The same photo through `fmocap run` twice, each in a fresh process, with a fresh compile cache.
 
 Command:   .venv/bin/python experiments/bench_startup.py [--mode copy-paste]
+           .venv/bin/python experiments/bench_startup.py --programs
 Hardware:  the project's 2-core x86-64 CPU machine (no GPU).
-Runtime:   about 1-3 minutes (the first run compiles every program).
+Runtime:   about 5 minutes under a load average of 10-16 (the first run compiles every program);
+           `--programs` about 10.
 
 Input: scikit-image's `astronaut` (512 x 512, one person), written as a PNG; `fmocap run PHOTO --out
 DIR --quiet` with the defaults (MediaPipe, no weights: MediaPipe's 3D landmarks stand in for the
@@ -18,11 +20,36 @@ Where the second run's time goes: the same interpreter only importing what `fmoc
 (`imports_s`), and the run's own stage times as it prints them (`stages`). The cache's entries are
 counted after each run: the second should add none (every program loaded).
 
+`--programs` counts instead the XLA programs one process builds (`progress.CompileCount`, the
+persistent cache off) for photos of 1 to 8 people and then image sequences of 1 to 30 frames (one
+person a frame, chunks of 8), through `run_pipeline` with OpenPose keypoints and no weights (the
+demo clip's frames and keypoints, a photo of k people being k frames side by side), then through
+MediaPipe (its landmarks as the modules) on k astronauts side by side: each input's new programs,
+which the batch buckets keep to the first input's and few more.
+
 Goal: the second run at most 25% of the first.
+
+Result (this 2-core machine beside other jobs, load average 10-16: wall times ~4x the CPU times;
+two runs of the bench, copy-and-paste): first run 174.9-175.5 s wall, 41.4-41.9 s CPU; second
+67.6-71.7 s wall, 15.9-16.4 s CPU: 39-41% of the first (CPU 38-39%). **Goal not met.** The cache
+holds 39 entries (0.5 MB) after the first run and the second adds none: nothing compiles again.
+What the second run spends instead (CPU): imports 7.2-7.9 s (`imports_cpu_s`; jax 2.6, MediaPipe 1.9),
+JAX tracing and lowering the 39 programs ~4-5 s (measured in-process through `jax.monitoring`:
+13.7 s trace, 5.3 s lowering, 3.3 s loading, wall, of a 45 s run), MediaPipe's models and
+detection, loading the body model. Tracing is not saved by the persistent cache (its key is the
+lowered program); under 25% would take storing the lowered programs too (`jax.export`).
+
+`--programs` (one run): the first photo builds 23 programs (the mean-pose start, the fit, the
+copy-and-paste prior, the track's joints, array conversions); photos of 2-8 people and sequences of
+1, 5, 8, 13 and 30 frames build none more; through MediaPipe, the first photo adds 3 (the landmark
+bodies, the reprojection, a conversion) and of 2-8 astronauts (MediaPipe finds all k) only the
+8-body bucket's landmark program (and a conversion) at 5 people: 5 programs after the first photo
+over 20 inputs. (The astronauts' hands are not detected, so the hand buckets are not exercised.)
 
 Last line: one JSON object with keys `first_s`, `second_s`, `ratio` (second / first, wall),
 `first_cpu_s`, `second_cpu_s`, `cpu_ratio`, `imports_s`, `cache_entries`, `entries_added_by_second`,
-`cache_mb`, `second_stages` (the second run's stage seconds), `mode`.
+`cache_mb`, `second_stages` (the second run's stage seconds), `mode`; with `--programs`,
+`new_programs` (per input) and `after_the_first_input`.
 """
 
 from __future__ import annotations
@@ -65,10 +92,70 @@ def _stages(stdout: str) -> dict[str, float]:
     return {name: float(s) for name, s in re.findall(r"(\w+) ([\d.]+) s", line.split("stages:")[-1])}
 
 
+def count_programs() -> dict:
+    """New programs per input (see the module docstring): `{"photo_k": n, ..., "frames_L": n}`."""
+    import cv2
+    import jax
+    import numpy as np
+
+    from fmocap_jax import load_smplx
+    from fmocap_jax.body.synthetic import default_model_path
+    from fmocap_jax.pipeline.demo_clip import write_demo_clip
+    from fmocap_jax.pipeline.openpose import write_openpose_frame
+    from fmocap_jax.pipeline.progress import CompileCount
+    from fmocap_jax.pipeline.run import RunOptions, run_pipeline
+    from fmocap_jax.pipeline.sources import open_source
+
+    jax.config.update("jax_enable_compilation_cache", False)
+    jax.config.update("jax_cpu_enable_async_dispatch", False)
+    model = load_smplx(default_model_path())
+    new, names = {}, {}
+    with tempfile.TemporaryDirectory(prefix="bench_programs_") as tmp:
+        tmp = Path(tmp)
+        clip = write_demo_clip(tmp / "clip", model, num_frames=30, size=(240, 320))
+        frames = [f.image for f in open_source(clip.video).frames()]
+
+        def run(name: str, images: list[np.ndarray], people: list[list[np.ndarray]] | None) -> None:
+            """`people`: OpenPose keypoints per image; None: MediaPipe finds them."""
+            folder, keypoints = tmp / name / "images", tmp / name / "keypoints"
+            folder.mkdir(parents=True)
+            keypoints.mkdir()
+            for i, image in enumerate(images):
+                cv2.imwrite(str(folder / f"f{i:04d}.png"), image)
+                if people is not None:
+                    write_openpose_frame(keypoints / f"f{i:04d}_keypoints.json", people[i])
+            options = (RunOptions(keypoints=keypoints, progress=False) if people is not None
+                       else RunOptions(detector="mediapipe", progress=False))
+            with CompileCount() as count:
+                run_pipeline(folder, tmp / name / "out", options, model=model)
+            built = count.compiled + count.loaded
+            found = json.loads((tmp / name / "out" / "summary.json").read_text())["frames"][0]["people"]
+            new[name] = sum(built.values())
+            print(f"{name}: {len(found)} people in its first frame, {new[name]} new programs {dict(built)}", flush=True)
+
+        for k in range(1, 9):  # k people side by side
+            shifted = [clip.detections[0] + np.array([320.0 * i, 0.0, 0.0]) for i in range(k)]
+            run(f"photo_{k}", [np.concatenate([frames[0]] * k, axis=1)], [shifted])
+        for length in (1, 5, 8, 13, 30):
+            run(f"frames_{length}", [frames[i % 30] for i in range(length)],
+                [[clip.detections[i % 30]] for i in range(length)])
+        from skimage import data
+
+        astronaut = np.ascontiguousarray(data.astronaut()[:, :, ::-1])
+        for k in (1, 2, 3, 4, 5, 6, 8):  # MediaPipe's landmarks as the modules: their own batch buckets
+            run(f"mediapipe_{k}", [np.concatenate([astronaut] * k, axis=1)], None)
+    return new
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--mode", choices=("copy-paste", "optimize"), default="copy-paste")
+    parser.add_argument("--programs", action="store_true", help="count the programs built per input instead")
     args = parser.parse_args()
+    if args.programs:
+        new = count_programs()
+        print(json.dumps({"new_programs": new, "after_the_first_input": sum(new.values()) - new["photo_1"]}))
+        return
     import cv2
     from skimage import data
 

@@ -27,9 +27,9 @@ COMPILE_CACHE_OFF_ENV = "FMOCAP_NO_COMPILE_CACHE"
 """Set to anything but empty or `0`, it turns the compile cache off as `--no-compile-cache` does."""
 CACHE_MIN_COMPILE_S = 0.0
 """`jax_persistent_cache_min_compile_time_secs`: every program is kept, however fast it compiles.
-JAX's default (1 s) leaves out the small programs (array conversions, eager operations, ~0.05-0.3 s
-each on 2 cores), some 60 of them in a photo's run: a few seconds that a second run would spend
-compiling them again, against a few milliseconds to load each (see README, "Compile cache")."""
+JAX's default (1 s) leaves out the small programs (array conversions, eager operations, 0.04-0.3 s
+each on 2 cores), ~30 of the 39 in a photo's run: seconds that every later run would spend compiling
+them again, against milliseconds to load each (see README, "Compile cache")."""
 CACHE_MIN_ENTRY_BYTES = 0
 """`jax_persistent_cache_min_entry_size_bytes`: no entry is too small to keep (the same reason)."""
 _CACHE_OPTIONS = ("jax_enable_compilation_cache", "jax_compilation_cache_dir",

@@ -51,6 +51,8 @@ __all__ = ["DEFAULT_FPS", "OutputOptions", "RunFacts", "RunOutputs", "finalize_r
 DEFAULT_FPS = 30.0
 """Frame rate assumed for image folders (BVH frame time, rendered video)."""
 _BATCH = 16
+"""Frames of a track per `in_batches` call: every track, whatever its length, runs one program per
+function (a photo's track of 1 frame is padded to 16: a few milliseconds, against a second program)."""
 
 
 def _records(out: Path) -> list[FrameRecord]:

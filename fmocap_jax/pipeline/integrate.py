@@ -4,8 +4,9 @@
 (paper eq. 9, 20 Levenberg-Marquardt steps) from copy-and-paste without Γ under the prior with Γ.
 People are batched over a chunk of frames and padded to `FIT_BATCH` times a power of two
 (`batch_bucket`: 8, 16, 32, ...), so a few compiled programs serve every chunk whatever the number
-of people (compiling the fit takes ~30 s on 2 cores; a new batch size would
-compile again).
+of people: a photo of 1-8 people and every chunk of 8 frames with one person a frame use the
+8-person programs (compiling the fit takes ~30 s on 2 cores; a new batch size would compile
+again). The fit frame by frame (`batch_quantum=1`) pads a frame's people to 1, 2, 4, 8, ...
 
 Runs in 32-bit JAX (`jax.enable_x64(False)`) whatever the process's setting: the pipeline's arrays
 are float32, and optimistix keeps its trust-region step in the default float dtype, which under
