@@ -24,6 +24,8 @@ The modules are pluggable (`NetworkRegressors.body_source` / `hand_source`, reco
   `--detector mediapipe`), the pose world landmarks give the body pose and the hand world landmarks
   each hand's fingers and wrist orientation (`regressors.mediapipe`), the body camera fitted in
   closed form to all confident body keypoints of that posed body (`landmark_body_prediction`);
+  the bodies of a chunk are one batched call, its hands (of both sides) another
+  (`landmark_hand_predictions`);
 * `mean_pose`: otherwise the module is untrained, so its prediction is the mean: the body the rest
   pose standing upright and facing the camera, its camera fitted to the torso and leg keypoints
   (`mean_body_prediction`); each hand the model's mean hand.
@@ -59,6 +61,7 @@ from ..regressors.preprocess import body_crop, hand_crop, unflip_left_hand_outpu
 from ..regressors.outputs import (BodyPrediction, HandPrediction, body_prediction_joints_image,
                                  body_prediction_to_smplx, hand_prediction_from_vector)
 from ..regressors.frankmocap import BodyRegressor, HandRegressor, body_regressor, hand_regressor
+from ..regressors.mediapipe import body_rotmats_from_world_landmarks, hand_predictions_from_world_landmarks
 from .detection import Detection, hand_box_from_points
 from .records import ModuleOutputs
 from .sources import Frame
@@ -70,6 +73,7 @@ __all__ = [
     "NetworkRegressors",
     "PersonPrediction",
     "landmark_body_prediction",
+    "landmark_hand_predictions",
     "mean_body_prediction",
     "mean_hand_prediction",
     "module_outputs",
@@ -182,24 +186,19 @@ LANDMARK_MIN_CONFIDENCE = 0.5
 
 
 @functools.partial(jax.jit, static_argnums=2)
-def _posed_keypoints(model: SmplxModel, rotmats: jax.Array, ids: tuple[int, ...]) -> jax.Array:
-    """(P, N, 3) camera-frame keypoints of P bodies posed by (P, 24, 3, 3) rotations (mean shape)."""
+def _landmark_bodies(model: SmplxModel, pose_world: jax.Array, ids: tuple[int, ...]) -> tuple[jax.Array, jax.Array]:
+    """The bodies of (P, 33, 4) pose world landmarks `(x, y, z, visibility)`: their (P, 24, 3, 3)
+    rotations (`regressors.mediapipe.body_rotmats_from_world_landmarks`) and the (P, N, 3)
+    camera-frame model keypoints `ids` of the bodies these pose (mean shape)."""
 
-    def one(r):
-        body = BodyPrediction(rotmats=r, betas=jnp.zeros(10, r.dtype), camera=jnp.zeros(3, r.dtype))
+    def one(landmarks):
+        rotmats = body_rotmats_from_world_landmarks(model, landmarks[:, :3], landmarks[:, 3])
+        body = BodyPrediction(rotmats=rotmats, betas=jnp.zeros(10, rotmats.dtype),
+                              camera=jnp.zeros(3, rotmats.dtype))
         params = body_prediction_to_smplx(model, body)
-        return keypoints_3d(model, full_pose(model, params), shape_coefficients(params), ids)
+        return rotmats, keypoints_3d(model, full_pose(model, params), shape_coefficients(params), ids)
 
-    return jax.vmap(one)(rotmats)
-
-
-@jax.jit
-def _landmark_rotmats(model: SmplxModel, pose_world: jax.Array) -> jax.Array:
-    """(P, 24, 3, 3) body rotations from (P, 33, 4) pose world landmarks (`regressors.mediapipe`)."""
-    from ..regressors.mediapipe import body_rotmats_from_world_landmarks
-
-    return jax.vmap(body_rotmats_from_world_landmarks, in_axes=(None, 0, 0))(
-        model, pose_world[..., :3], pose_world[..., 3])
+    return jax.vmap(one)(pose_world)
 
 
 def landmark_body_prediction(model: SmplxModel, detections: Sequence[Detection],
@@ -227,9 +226,8 @@ def landmark_body_prediction(model: SmplxModel, detections: Sequence[Detection],
     pose_world = np.zeros((batch_bucket(len(poses), BATCH_QUANTUM), *poses[0].shape), np.float32)  # few shapes
     pose_world[:len(poses)] = np.stack(poses)
     with jax.enable_x64(False):
-        rotmats = np.asarray(_landmark_rotmats(model, jnp.asarray(pose_world)))
-        points = np.asarray(_posed_keypoints(model, jnp.asarray(rotmats), ids), np.float64)
-    rotmats, points = rotmats[:len(detections)], points[:len(detections)]
+        rotmats, points = _landmark_bodies(model, jnp.asarray(pose_world), ids)
+    rotmats, points = np.asarray(rotmats)[:len(detections)], np.asarray(points, np.float64)[:len(detections)]
     out = []
     for det, crop, r, xyz in zip(detections, crops, rotmats, points):
         kp = det.keypoints[rows].copy()
@@ -239,15 +237,32 @@ def landmark_body_prediction(model: SmplxModel, detections: Sequence[Detection],
     return out
 
 
-def landmark_hand_prediction(model: SmplxModel, hand_world: np.ndarray, side: str) -> HandPrediction:
-    """A hand module's prediction from the (21, 3) MediaPipe hand world landmarks of the person's
-    `side` hand (`regressors.mediapipe.hand_prediction_from_world_landmarks`; the left hand in the
-    un-flipped convention `copy_and_paste` takes), numpy float32."""
-    from ..regressors.mediapipe import hand_prediction_from_world_landmarks
+def landmark_hand_predictions(model: SmplxModel, hand_world: Sequence[np.ndarray],
+                              sides: Sequence[str]) -> list[HandPrediction]:
+    """The hand module from MediaPipe's landmarks: every hand of a chunk in one batched call
+    (`regressors.mediapipe.hand_predictions_from_world_landmarks`, padded to `batch_bucket` hands).
 
+    Args:
+      model: the body model.
+      hand_world: N (21, 3) MediaPipe hand world landmarks (metres, camera axes).
+      sides: N `"left"` or `"right"`: whose hand each is (the person's).
+    Returns:
+      N `HandPrediction`s (numpy float32), each equal to `hand_prediction_from_world_landmarks` of
+      its hand; a left hand in the un-flipped convention `copy_and_paste` takes.
+    """
+    if len(hand_world) != len(sides) or any(side not in HAND_ORDER for side in sides):
+        raise ValueError(f"expected one side of {HAND_ORDER} per hand, got {len(hand_world)} hands and sides {sides}")
+    if not hand_world:
+        return []
+    count = len(hand_world)
+    batch = np.zeros((batch_bucket(count, BATCH_QUANTUM), 21, 3), np.float32)  # few shapes
+    batch[:count] = np.stack(hand_world)
+    right = np.zeros(len(batch), bool)
+    right[:count] = [side == "right" for side in sides]
     with jax.enable_x64(False):
-        pred = hand_prediction_from_world_landmarks(model, jnp.asarray(hand_world, jnp.float32), side)
-    return jax.tree.map(lambda a: np.asarray(a, np.float32), pred)
+        predictions = hand_predictions_from_world_landmarks(model, jnp.asarray(batch), jnp.asarray(right))
+    predictions = jax.tree.map(lambda a: np.asarray(a, np.float32), predictions)
+    return [jax.tree.map(lambda a: a[n], predictions) for n in range(count)]
 
 
 @jax.jit
@@ -302,6 +317,19 @@ def _padded(crops: list[np.ndarray]) -> np.ndarray:
     batch = np.zeros((batch_bucket(n, BATCH_QUANTUM), *crops[0].shape), np.float32)
     batch[:n] = np.stack(crops)
     return batch
+
+
+class _HandJob(NamedTuple):
+    """One hand of a chunk to predict."""
+
+    slot: int
+    """The person's position among the chunk's kept people."""
+    hand: int
+    """0 left, 1 right (`HAND_ORDER`)."""
+    crop: tuple[np.ndarray, CropInfo] | None
+    """The hand crop and its placement, where the hand network runs."""
+    landmarks: np.ndarray | None
+    """(21, 3) hand world landmarks, where they stand in for the hand network."""
 
 
 @jax.jit
@@ -361,7 +389,7 @@ class NetworkRegressors:
         crops = [body_crop(images[f], det.body_box) for f, _, det in people]
         kept = [i for i, c in enumerate(crops) if c is not None]
         bodies = self._bodies([people[i][2] for i in kept], [crops[i] for i in kept])
-        hand_jobs = []  # (person slot, side index, crop, info)
+        hand_jobs: list[_HandJob] = []
         predictions = {}
         for slot, i in enumerate(kept):
             f, _, det = people[i]
@@ -382,29 +410,20 @@ class NetworkRegressors:
                 if self.hand is not None and crop is None:
                     boxes[h] = None
                     continue
-                hand_jobs.append((slot, h, crop))
+                hand_jobs.append(_HandJob(slot, h, crop, self._hand_landmarks(det, side)))
             predictions[i] = (slot, info, tuple(boxes), modules)
-        hands = self._hands(hand_jobs)
+        hands = {(job.slot, job.hand): (job, *result) for job, result in zip(hand_jobs, self._hands(hand_jobs))}
         out: list[list[PersonPrediction | None]] = [[None] * len(dets) for _, dets in frames]
         for i, (slot, info, boxes, modules) in predictions.items():
             f, d, _ = people[i]
             hand_pred = [mean_hand_prediction(), mean_hand_prediction()]
             hand_crops: list[CropInfo | None] = [None, None]
             present = np.zeros(2, bool)
-            world = people[i][2].world_landmarks if self.landmarks and self.hand is None else None
-            for (job_slot, h, crop), pred in zip(hand_jobs, hands):
-                if job_slot == slot:
-                    hand_pred[h], present[h] = pred, True
-                    hand_crops[h] = None if crop is None else crop[1]
-            for h, side in enumerate(HAND_ORDER):
-                if not present[h]:
-                    continue
-                hand_world = None if world is None else world[1 + h]
-                if hand_world is not None and np.isfinite(hand_world).all():
-                    hand_pred[h] = landmark_hand_prediction(self.model, hand_world, side)
-                    modules.append(f"{side}_hand_mediapipe_landmarks")
-                else:
-                    modules.append(f"{side}_hand_regressor" if self.hand is not None else f"{side}_hand_mean")
+            for h in range(2):
+                if (slot, h) in hands:
+                    job, hand_pred[h], label = hands[slot, h]
+                    present[h], hand_crops[h] = True, None if job.crop is None else job.crop[1]
+                    modules.append(label)
             outputs = module_outputs(bodies[slot], hand_pred[0], hand_pred[1], self.body is not None,
                                      tuple(hand_crops))
             out[f][d] = PersonPrediction(bodies[slot], hand_pred[0], hand_pred[1], present, info, boxes,
@@ -434,12 +453,27 @@ class NetworkRegressors:
         rotmats, betas, camera = (np.asarray(a) for a in body_regressor(self.body, _padded([c for c, _ in crops])))
         return [BodyPrediction(rotmats[i], betas[i], camera[i]) for i in range(len(crops))]
 
-    def _hands(self, jobs: list[tuple[int, int, tuple[np.ndarray, CropInfo] | None]]) -> list[HandPrediction]:
-        if not jobs:
-            return []
-        if self.hand is None:
-            return [mean_hand_prediction() for _ in jobs]
-        vectors = np.asarray(hand_regressor(self.hand, _padded([crop for _, _, (crop, _) in jobs])))[: len(jobs)]
-        return [hand_prediction_from_vector(unflip_left_hand_output(vector) if h == 0 else vector)
-                for (_, h, _), vector in zip(jobs, vectors)]
+    def _hand_landmarks(self, det: Detection, side: str) -> np.ndarray | None:
+        """The (21, 3) hand world landmarks that stand in for the hand network, or None."""
+        if not self.landmarks or self.hand is not None or det.world_landmarks is None:
+            return None
+        points = getattr(det.world_landmarks, f"{side}_hand")
+        return points if points is not None and np.isfinite(points).all() else None
+
+    def _hands(self, jobs: list[_HandJob]) -> list[tuple[HandPrediction, str]]:
+        """Each job's hand prediction and its `modules` label: all hand crops of the chunk in one
+        network batch, or all hand landmarks in one batched call, the rest the mean hand."""
+        if self.hand is not None:
+            if not jobs:
+                return []
+            vectors = np.asarray(hand_regressor(self.hand, _padded([job.crop[0] for job in jobs])))[: len(jobs)]
+            return [(hand_prediction_from_vector(unflip_left_hand_output(vector) if job.hand == 0 else vector),
+                     f"{HAND_ORDER[job.hand]}_hand_regressor") for job, vector in zip(jobs, vectors)]
+        posed = [k for k, job in enumerate(jobs) if job.landmarks is not None]
+        out = [(mean_hand_prediction(), f"{HAND_ORDER[job.hand]}_hand_mean") for job in jobs]
+        landmark = landmark_hand_predictions(self.model, [jobs[k].landmarks for k in posed],
+                                             [HAND_ORDER[jobs[k].hand] for k in posed])
+        for k, prediction in zip(posed, landmark):
+            out[k] = (prediction, f"{HAND_ORDER[jobs[k].hand]}_hand_mediapipe_landmarks")
+        return out
 

@@ -8,7 +8,9 @@ networks give, so that copy-and-paste (paper eq. 7-8) and the optimisation (sect
 them unchanged.
 
 **Frames.** MediaPipe's pose world landmarks are hip-centred, x to the image's right, y down, z
-away from the camera (`shared/reference/mediapipe.md`): the camera frame of `BodyPrediction`
+away from the camera (measured on scikit-image's astronaut, who faces the camera: her left
+shoulder at x +0.20 m, her nose 0.61 m above the hips and 0.27 m in front of them), the axes of an
+OpenCV camera without its translation: the camera frame of `BodyPrediction`
 (`UPRIGHT`, the half turn about x, is the rest pose standing upright and facing the camera). The
 hand world landmarks are taken in the same axes (their origin, the hand's centre, does not
 matter: only directions are used). Both outputs are therefore in one camera frame, which is what
@@ -61,7 +63,8 @@ larger errors; the optimisation stage refines the result.
 batched (8); a hand 0.70 ms alone, 0.11 ms batched. Compilation takes ~5-10 s per shape.
 
 Every function takes one person (one hand); batch with `jax.vmap(fn, in_axes=(None, 0, 0))` (body)
-or `jax.vmap(functools.partial(fn, side=side), in_axes=(None, 0))` (hand). `side` is static.
+or `jax.vmap(functools.partial(fn, side=side), in_axes=(None, 0))` (hand; `side` is static).
+`hand_predictions_from_world_landmarks` predicts hands of both sides in one batch (the side traced).
 """
 
 from __future__ import annotations
@@ -71,7 +74,7 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float
+from jaxtyping import Array, Bool, Float
 
 from ..body import skeleton
 from ..body.body_model import SmplxModel
@@ -89,6 +92,7 @@ __all__ = [
     "body_rotmats_from_world_landmarks",
     "hand_params_from_world_landmarks",
     "hand_prediction_from_world_landmarks",
+    "hand_predictions_from_world_landmarks",
 ]
 
 POSE_LANDMARKS = {
@@ -402,6 +406,8 @@ _FINGER_ORDER = ("index", "middle", "pinky", "ring", "thumb")
 _FINGER_LANDMARKS = np.array([[5, 6, 7, 8], [9, 10, 11, 12], [17, 18, 19, 20], [13, 14, 15, 16], [1, 2, 3, 4]],
                              np.int32)
 """(5, 4) per finger in `_FINGER_ORDER`, its MediaPipe / OpenPose hand landmarks, knuckle to tip."""
+_HAND_JOINTS = np.array([skeleton.LEFT_HAND_OPENPOSE_JOINTS, skeleton.RIGHT_HAND_OPENPOSE_JOINTS], np.int32)
+"""(2, 21) the left and right hands' skeleton joints in OpenPose's (MediaPipe's) hand order."""
 _FINGER_LIMITS = np.array([[FINGER_FLEXION_LIMITS[k]] * 4 + [(-3.0, 3.0, np.pi / 2)] for k in range(3)])
 """(3, 5, 3) limits per level and finger; the thumb's leave every direction as it is (short of
 the opposite one)."""
@@ -419,7 +425,8 @@ def hand_params_from_world_landmarks(
         middle, 13-16 ring, 17-20 pinky: OpenPose's hand order), metres, camera axes (x right, y
         down, z away). Only directions are used; non-finite points leave their joints at rest.
       side: static, "left" or "right": the person's hand these landmarks are of (MediaPipe's
-        handedness label is mirrored, see `shared/reference/mediapipe.md`).
+        handedness label assumes a mirrored, selfie image: on a camera image its "Left" is the
+        person's right hand).
     Returns:
       `HandParams` of the physical hand of that side, in the convention `copy_and_paste` and the
       side's `HandModel` take (a left hand *un-flipped*: the left hand's own parameters):
@@ -432,17 +439,23 @@ def hand_params_from_world_landmarks(
         raise ValueError(f"side must be 'left' or 'right', got {side!r}")
     if hand_world.shape != (21, 3):
         raise ValueError(f"expected hand_world (21, 3) of one hand, got {hand_world.shape}; batch with jax.vmap")
+    return _hand_params(model, hand_world, jnp.asarray(side == "right"))
+
+
+def _hand_params(model: SmplxModel, hand_world: Float[Array, "21 3"], right: Bool[Array, ""]) -> HandParams:
+    """`hand_params_from_world_landmarks` with the side traced (`right`: the right hand, else the
+    left), so that one program serves hands of both sides."""
     dtype = model.J_template.dtype
     points, _ = _clean(hand_world.astype(dtype), jnp.ones(21, dtype))
-    joint_ids = skeleton.LEFT_HAND_OPENPOSE_JOINTS if side == "left" else skeleton.RIGHT_HAND_OPENPOSE_JOINTS
-    rest = _rest_points(model)[np.asarray(joint_ids, np.int32)]  # (21, 3) the flat hand, OpenPose order
+    joint_ids = jnp.where(right, _HAND_JOINTS[1], _HAND_JOINTS[0])
+    rest = _rest_points(model)[joint_ids]  # (21, 3) the flat hand, OpenPose order
     limits = jnp.asarray(_FINGER_LIMITS, dtype)
 
     wrist, wrist_ok = _frame_rotations(points[9] - points[0], points[5] - points[17],
                                        rest[9] - rest[0], rest[5] - rest[17])
     wrist = jnp.where(wrist_ok, wrist, jnp.eye(3, dtype=dtype))
     # The palm side at rest, where the fingers curl (right hand: index x pinky; the left mirrors).
-    palm = jnp.cross(rest[5] - rest[0], rest[17] - rest[0]) * (1.0 if side == "right" else -1.0)
+    palm = jnp.cross(rest[5] - rest[0], rest[17] - rest[0]) * jnp.where(right, 1.0, -1.0).astype(dtype)
     # Per level (knuckles, middle joints, end joints) and finger: the rest bone, its curl direction
     # (toward the palm, perpendicular to it), its flexion axis and the observed bone (camera frame).
     joint, child = _FINGER_LANDMARKS[:, :3].T, _FINGER_LANDMARKS[:, 1:].T  # (3, 5)
@@ -465,7 +478,7 @@ def hand_params_from_world_landmarks(
         parent = _matmul(parent, local[-1])
     local = jnp.stack(local, axis=1).reshape(15, 3, 3)  # (finger, level) -> hand_pose rows
     axis_angles = jax.vmap(matrix_to_axis_angle)(jnp.concatenate([wrist[None], local]))
-    mean = model.left_hand_mean if side == "left" else model.right_hand_mean
+    mean = jnp.where(right, model.right_hand_mean, model.left_hand_mean)
     return HandParams(global_orient=axis_angles[0], hand_pose=axis_angles[1:] - mean,
                       betas=jnp.zeros(model.num_betas, dtype))
 
@@ -480,6 +493,25 @@ def hand_prediction_from_world_landmarks(
     Returns:
       camera `DEFAULT_HAND_CAMERA`, params with 10 zero betas (the regressor's size).
     """
-    params = hand_params_from_world_landmarks(model, hand_world, side)
+    return _as_hand_prediction(hand_params_from_world_landmarks(model, hand_world, side))
+
+
+def _as_hand_prediction(params: HandParams) -> HandPrediction:
     params = params._replace(betas=jnp.zeros(NUM_HAND_BETAS, params.betas.dtype))
     return HandPrediction(camera=jnp.asarray(DEFAULT_HAND_CAMERA, params.betas.dtype), params=params)
+
+
+@jax.jit
+def hand_predictions_from_world_landmarks(
+    model: SmplxModel, hand_world: Float[Array, "N 21 3"], right: Bool[Array, "N"]
+) -> HandPrediction:
+    """`hand_prediction_from_world_landmarks` of N hands of either side in one program: hand n is
+    the person's right hand where `right[n]`, else the left (un-flipped). Equal to the per-hand
+    predictions; the side being traced, one compiled program per N serves every mix of sides.
+
+    Returns:
+      `HandPrediction` with a leading axis of N.
+    """
+    if hand_world.ndim != 3 or hand_world.shape[1:] != (21, 3) or right.shape != hand_world.shape[:1]:
+        raise ValueError(f"expected hand_world (N, 21, 3) and right (N,), got {hand_world.shape} and {right.shape}")
+    return jax.vmap(lambda points, r: _as_hand_prediction(_hand_params(model, points, r)))(hand_world, right)
