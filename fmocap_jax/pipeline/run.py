@@ -98,6 +98,8 @@ class StageSeconds(NamedTuple):
 
 
 STAGES = StageSeconds._fields
+"""The per-frame stages in order: decode, detect, regress, integrate, write (each record's
+`timings_s`, `RunReport.seconds`)."""
 
 
 @dataclasses.dataclass(frozen=True)
