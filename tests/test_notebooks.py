@@ -15,6 +15,8 @@ from nbclient import NotebookClient
 NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
 QUICK_VARIABLE = "FMOCAP_NOTEBOOK_QUICK"
 """Set to 1 in a notebook's kernel: its parameters cell picks the small configuration."""
+CELL_TIMEOUT_S = 1200
+"""The most one cell may take (05's compiling cell took 11.5 min in its quick run at a load of 10 on 2 cores)."""
 
 
 def _table_rows(text: str, columns: int) -> dict[str, list[float]]:
@@ -81,7 +83,7 @@ def run_notebook(path: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) ->
     small configuration); no cell may fail, and its `CHECKS` entry (if any) must hold."""
     monkeypatch.setenv(QUICK_VARIABLE, "1")  # the kernel inherits this process's environment
     notebook = nbformat.read(path, as_version=4)
-    NotebookClient(notebook, timeout=600, kernel_name="python3",
+    NotebookClient(notebook, timeout=CELL_TIMEOUT_S, kernel_name="python3",
                    resources={"metadata": {"path": str(tmp_path)}}).execute()
     outputs = [o for cell in notebook.cells if cell.cell_type == "code" for o in cell.get("outputs", [])]
     errors = [o for o in outputs if o.output_type == "error"]
@@ -92,6 +94,6 @@ def run_notebook(path: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) ->
 
 
 @pytest.mark.parametrize("path", [p for p in NOTEBOOKS if p.name not in SECOND_FILE], ids=lambda p: p.name)
-@pytest.mark.timeout(1800)  # a whole notebook (05 took 13 min in a fresh clone under double load); a cell: 600 s
+@pytest.mark.timeout(1800)  # a whole notebook (05 took 13 min in a fresh clone under double load, its quick run 21 min at a load of 10); a cell: CELL_TIMEOUT_S
 def test_notebook_runs(path, tmp_path, monkeypatch):
     run_notebook(path, tmp_path, monkeypatch)
