@@ -9,6 +9,13 @@ import os
 import sys
 
 
+def _depths(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(n) for n in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers like 1,1,1,1, got {text!r}") from None
+
+
 def parse(argv, description: str, default_preset: str):
     p = argparse.ArgumentParser(description=description)
     p.add_argument("--preset", default=default_preset)
@@ -18,6 +25,8 @@ def parse(argv, description: str, default_preset: str):
     p.add_argument("--model", help="SMPL-X model file (default: the embedded synthetic model)")
     p.add_argument("--devices", type=int, help="data-parallel devices (default: one, no mesh)")
     p.add_argument("--steps", type=int, help="override the preset's number of steps")
+    p.add_argument("--resnet-layers", type=_depths, metavar="N,N,N,N",
+                   help="a fresh network's bottlenecks per ResNet stage (default ResNet-50's 3,4,6,3)")
     p.add_argument("--json", action="store_true", help="end with one JSON line of results")
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("--coordinator", help="multi-host: the coordinator's host:port")
@@ -49,7 +58,8 @@ def main(argv, *, kind: str, description: str, default_preset: str) -> int:
                                    process_id=args.process_id)
     try:
         summary = run(args.preset, out=args.out, data_root=args.data_root, model_path=args.model,
-                      num_devices=args.devices, steps=args.steps, progress=not args.no_progress)
+                      num_devices=args.devices, steps=args.steps, resnet_layers=args.resnet_layers,
+                      progress=not args.no_progress)
     except (FmocapError, ValueError, OSError, FloatingPointError) as exc:
         print(f"{os.path.basename(sys.argv[0])}: {exc}", file=sys.stderr)
         return 2

@@ -1,12 +1,14 @@
 """Body fine-tuning pieces: SPIN's losses with our SMPL-X (hand-computed values, masks, gradients), the EFT
-loader on small fixture files, the synthetic bodies and the batch arrays; one training-mode network compile."""
+loader on small fixture files, the synthetic bodies and the batch arrays; one training-mode network compile,
+of a trunk with one bottleneck per stage (the loss's path through the network is the same at every depth;
+ResNet-50 itself is checked against torch in test_resnet.py and test_regressors.py)."""
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import math
-import time
 
 import cv2
 import jax
@@ -79,6 +81,23 @@ def _exact_example(model, seed: int) -> tuple[BodyPrediction, BodyBatch]:
 
 def _stack(items):
     return jax.tree.map(lambda *xs: jnp.stack(xs), *items)
+
+
+@contextlib.contextmanager
+def _programs_lowered():
+    """The programs JAX lowers (compiles, or loads from the compilation cache) inside the block: a list
+    with one entry per program."""
+    lowered = []
+
+    def listener(event: str, seconds: float, **kwargs):
+        if event == "/jax/core/compile/jaxpr_to_mlir_module_duration":
+            lowered.append(kwargs.get("fun_name", "?"))
+
+    jax.monitoring.register_event_duration_secs_listener(listener)
+    try:
+        yield lowered
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listener)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -224,11 +243,10 @@ def test_synthetic_sample_is_a_pure_function_of_seed_and_index(model):
 def test_synthetic_keypoints_are_the_projected_joints_and_the_annotations_are_exact(model):
     size = 96
     bodies = SyntheticBodies(model, 4, seed=1, image_size=size)
-    start = time.perf_counter()
-    samples = [bodies[i] for i in range(4)]
-    per_sample = (time.perf_counter() - start) / 4
-    print(f"synthetic body sample at {size} px: {1e3 * per_sample:.1f} ms")
-    assert per_sample < 1.0
+    samples = [bodies[0]]  # compiles the forward pass (once: ~2 s; a sample then costs tens of ms)
+    with _programs_lowered() as lowered:
+        samples += [bodies[i] for i in range(1, 4)]
+    assert lowered == [], lowered  # the later samples reuse the first's programs
     for s in samples:
         assert s.image.shape == (size, size, 3) and s.image.dtype == np.uint8
         projected = project_body_weak_perspective(jnp.asarray(s.joints_3d, jnp.float64),
@@ -364,7 +382,7 @@ def test_eft_missing_file_or_folder_is_dataset_error(tmp_path):
 
 
 # --------------------------------------------------------------------------------------------------
-# Batch arrays, and the network in training mode (the file's one ResNet-50 compile)
+# Batch arrays, and the network in training mode (the file's one network compile)
 # --------------------------------------------------------------------------------------------------
 
 
@@ -395,7 +413,7 @@ def test_body_training_batch_arrays(model, eft_files):
 def test_body_loss_trains_the_network_in_training_mode(model):
     bodies = SyntheticBodies(model, 2, seed=5, image_size=64)
     batch = jax.tree.map(jnp.asarray, body_training_batch([bodies[0], bodies[1]], image_size=32))
-    net = init_body_regressor(jax.random.PRNGKey(0))
+    net = init_body_regressor(jax.random.PRNGKey(0), resnet_layers=(1, 1, 1, 1))
     step = jax.jit(jax.value_and_grad(lambda n, b: body_loss(model, n, b), has_aux=True))
     (loss, (terms, stats)), grads = step(net, batch)
     weighted = 60.0 * (5 * terms["keypoints_2d"] + 5 * terms["joints_3d"] + terms["pose"]
@@ -406,7 +424,7 @@ def test_body_loss_trains_the_network_in_training_mode(model):
     assert all(np.all(np.isfinite(g)) for g in leaves)
     assert np.abs(np.asarray(grads.resnet["conv1"]["weight"])).max() > 0.0
     assert np.abs(np.asarray(grads.decpose.weight)).max() > 0.0
-    assert stats["bn1"]["mean"].shape == (64,) and stats["layer4"]["2"]["bn3"]["var"].shape == (2048,)
+    assert stats["bn1"]["mean"].shape == (64,) and stats["layer4"]["0"]["bn3"]["var"].shape == (2048,)
     # a small gradient step lowers the loss
     norm2 = sum(float(np.sum(np.square(g, dtype=np.float64))) for g in leaves)
     lr = 0.01 * float(loss) / norm2

@@ -1,4 +1,8 @@
-"""The exemplar fine-tuning prior: Adam on the body network's weights reduces the frame's 2D loss."""
+"""The exemplar fine-tuning prior: Adam on the body network's weights reduces the frame's 2D loss.
+
+The network's trunk has one bottleneck per stage (`init_resnet50(..., layers=(1, 1, 1, 1))`): the fine-tuning
+differentiates through whatever trunk it is given, and a ResNet-50 costs minutes to compile here; ResNet-50
+itself is checked against torch in test_resnet.py and test_regressors.py."""
 
 from __future__ import annotations
 
@@ -23,7 +27,7 @@ def _random_body_net(key) -> BodyRegressor:
     k = jax.random.split(key, 6)
     lin = lambda key, i, o, s: Linear(jax.random.normal(key, (i, o)) * s, jnp.zeros(o))  # noqa: E731
     return BodyRegressor(
-        resnet=init_resnet50(k[0]), fc1=lin(k[1], 2205, 1024, 0.01), fc2=lin(k[2], 1024, 1024, 0.01),
+        resnet=init_resnet50(k[0], layers=(1, 1, 1, 1)), fc1=lin(k[1], 2205, 1024, 0.01), fc2=lin(k[2], 1024, 1024, 0.01),
         decpose=lin(k[3], 1024, 144, 1e-3), decshape=lin(k[4], 1024, 10, 1e-3), deccam=lin(k[5], 1024, 3, 1e-3),
         init_pose=jnp.tile(jnp.array([1.0, 0.0, 0.0, 1.0, 0.0, 0.0]), 24), init_shape=jnp.zeros(10),
         init_cam=jnp.array([0.9, 0.0, 0.0]))

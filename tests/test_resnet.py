@@ -32,6 +32,7 @@ from fmocap_jax.regressors.resnet import (
     resnet50_state_dict_shapes,
     resnet50_trunk,
     resnet50_trunk_train,
+    stage_depths,
     update_running_stats,
 )
 
@@ -211,3 +212,34 @@ def test_init_statistics(features_jit):
     # initialised params run (and give finite features)
     fmap, _ = features_jit(p, jnp.asarray(_images(2, 64)))  # same shapes: compiled already
     assert bool(jnp.all(jnp.isfinite(fmap))) and float(jnp.max(fmap)) > 0
+
+
+def test_a_shallower_trunk_runs_the_blocks_its_parameters_hold():
+    """`init_resnet50(layers=...)`: ResNet-50's shapes for the blocks it has; every function runs the
+    blocks in the tree. A (1, 2, 1, 1) trunk whose extra block has a zero residual branch (its last BN
+    scale and shift 0) is the identity there, so it gives the (1, 1, 1, 1) trunk's output."""
+    init = jax.jit(init_resnet50, static_argnames="layers")  # one program, not one per shape
+    deep = init(jax.random.PRNGKey(1), layers=(1, 2, 1, 1))
+    assert stage_depths(deep) == (1, 2, 1, 1)
+    shapes = resnet50_state_dict_shapes()
+    for path, leaf in jax.tree_util.tree_leaves_with_path(deep):
+        name = ".".join(k.key for k in path)
+        torch_shape = shapes[name]  # every parameter is ResNet-50's, with its shape (OIHW -> HWIO)
+        assert leaf.shape == (torch_shape[2:] + torch_shape[1::-1] if len(torch_shape) == 4 else torch_shape), name
+    bn3 = deep["layer2"]["1"]["bn3"]
+    deep["layer2"]["1"]["bn3"] = {**bn3, "weight": jnp.zeros_like(bn3["weight"]), "bias": jnp.zeros_like(bn3["bias"])}
+    shallow = {**deep, "layer2": {"0": deep["layer2"]["0"]}}
+    images = jnp.asarray(_images(2, 32))
+    trunk = jax.jit(jax.vmap(resnet50_trunk, in_axes=(None, 0)))
+    (fmap_deep, inter), (fmap_shallow, _) = trunk(deep, images), trunk(shallow, images)
+    assert fmap_deep.shape == (2, 1, 1, 2048) and inter["layer2"].shape == (2, 4, 4, 512)
+    np.testing.assert_allclose(fmap_deep, fmap_shallow, rtol=0, atol=1e-6 * float(jnp.abs(fmap_shallow).max()))
+    train = jax.jit(jax.vmap(resnet50_trunk_train, in_axes=(None, 0), axis_name="batch", out_axes=(0, None)))
+    updated = jax.jit(update_running_stats)(shallow, train(shallow, images)[1])
+    folded = jax.jit(fold_batch_norm)(updated)
+    assert stage_depths(updated) == stage_depths(folded) == (1, 1, 1, 1)
+    np.testing.assert_allclose(trunk(folded, images)[0], trunk(updated, images)[0],
+                               rtol=1e-4, atol=1e-4 * float(jnp.abs(fmap_shallow).max()))
+    for bad in ((1, 0, 1, 1), (1, 1, 1)):
+        with pytest.raises(ValueError, match="stage depths"):
+            init_resnet50(jax.random.PRNGKey(0), layers=bad)

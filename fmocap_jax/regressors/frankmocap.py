@@ -70,7 +70,7 @@ from jaxtyping import Array, Float
 
 from ..files.atomic_files import atomic_write
 from ..errors import CheckpointError
-from .resnet import init_resnet50, resnet50_features, resnet50_params_from_state_dict, resnet50_trunk_train
+from .resnet import LAYERS, init_resnet50, resnet50_features, resnet50_params_from_state_dict, resnet50_trunk_train
 from ..body.hand_model import HAND_VECTOR_SIZE
 from ..geometry.camera import DEFAULT_BODY_CAMERA, DEFAULT_HAND_CAMERA, UPRIGHT
 from ..geometry.rotation import matrix_to_rot6d, rot6d_to_matrix
@@ -428,9 +428,9 @@ def _vector(value, default, n: int, name: str, dtype) -> jax.Array:
     return jnp.asarray(arr.reshape(n), dtype)
 
 
-def _init_trunk(key: jax.Array, dtype, zero_init_residual: bool) -> dict:
+def _init_trunk(key: jax.Array, dtype, zero_init_residual: bool, layers: tuple[int, ...]) -> dict:
     """`init_resnet50`, optionally with torchvision's `zero_init_residual` (every `bn3.weight` zero)."""
-    params = init_resnet50(key, dtype)
+    params = init_resnet50(key, dtype, layers=layers)
     if zero_init_residual:
         for layer, blocks in params.items():
             if layer.startswith("layer"):
@@ -440,7 +440,8 @@ def _init_trunk(key: jax.Array, dtype, zero_init_residual: bool) -> dict:
 
 
 def init_hand_regressor(
-    key: jax.Array, mean_pose=None, dtype=jnp.float32, *, zero_init_residual: bool = True
+    key: jax.Array, mean_pose=None, dtype=jnp.float32, *, zero_init_residual: bool = True,
+    resnet_layers: tuple[int, ...] = LAYERS,
 ) -> HandRegressor:
     """A freshly initialised hand network (see the module docstring for the scheme).
 
@@ -453,6 +454,8 @@ def init_hand_regressor(
             for `mean_params`; None: zeros (the mean hand is then the model's own).
         dtype: parameter dtype.
         zero_init_residual: zero every bottleneck's last BN scale (torchvision's option).
+        resnet_layers: the trunk's bottlenecks per stage; ResNet-50's (3, 4, 6, 3) by default
+            (`resnet.init_resnet50`).
 
     Returns:
         The network; `mean_params` = `hand_mean_params(mean_pose)`.
@@ -460,7 +463,7 @@ def init_hand_regressor(
     k_resnet, k_fc1, k_feat, k_reg = jax.random.split(key, 4)
     mean = hand_mean_params(np.zeros(48) if mean_pose is None else mean_pose)
     return HandRegressor(
-        resnet=_init_trunk(k_resnet, dtype, zero_init_residual),
+        resnet=_init_trunk(k_resnet, dtype, zero_init_residual, resnet_layers),
         fc1=_init_linear(k_fc1, FEATURE_SIZE, HIDDEN_SIZE, dtype),
         feat_encoder=_init_linear(k_feat, HIDDEN_SIZE, HIDDEN_SIZE, dtype),
         regressor=_init_head(k_reg, HIDDEN_SIZE + HAND_VECTOR_SIZE, HAND_VECTOR_SIZE, dtype),
@@ -470,7 +473,7 @@ def init_hand_regressor(
 
 def init_body_regressor(
     key: jax.Array, init_pose=None, init_shape=None, init_cam=None, dtype=jnp.float32, *,
-    zero_init_residual: bool = True,
+    zero_init_residual: bool = True, resnet_layers: tuple[int, ...] = LAYERS,
 ) -> BodyRegressor:
     """A freshly initialised body network (SPIN's HMR; see the module docstring for the scheme).
 
@@ -482,12 +485,14 @@ def init_body_regressor(
         init_cam: (3,) `[s, tx, ty]`; None: `DEFAULT_BODY_CAMERA` `[0.9, 0, 0]`.
         dtype: parameter dtype (the init buffers too).
         zero_init_residual: zero every bottleneck's last BN scale (torchvision's option).
+        resnet_layers: the trunk's bottlenecks per stage; ResNet-50's (3, 4, 6, 3) by default.
 
     Returns:
         The network (no unexpected keys).
 
     Raises:
-        ValueError: an init vector has the wrong number of entries.
+        ValueError: an init vector has the wrong number of entries, or `resnet_layers` is not four positive
+            integers.
     """
     init = {"init_pose": _vector(init_pose, body_init_pose(), BODY_POSE_SIZE, "init_pose", dtype),
             "init_shape": _vector(init_shape, np.zeros(10), 10, "init_shape", dtype),
@@ -495,7 +500,7 @@ def init_body_regressor(
     k_resnet, k_fc1, k_fc2, k_pose, k_shape, k_cam = jax.random.split(key, 6)
     n_in = FEATURE_SIZE + BODY_POSE_SIZE + 10 + 3
     return BodyRegressor(
-        resnet=_init_trunk(k_resnet, dtype, zero_init_residual),
+        resnet=_init_trunk(k_resnet, dtype, zero_init_residual, resnet_layers),
         fc1=_init_linear(k_fc1, n_in, HIDDEN_SIZE, dtype),
         fc2=_init_linear(k_fc2, HIDDEN_SIZE, HIDDEN_SIZE, dtype),
         decpose=_init_head(k_pose, HIDDEN_SIZE, BODY_POSE_SIZE, dtype),

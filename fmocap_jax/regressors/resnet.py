@@ -22,6 +22,13 @@ Parameters are a nested dict mirroring torchvision's `state_dict()` names, split
 `resnet50_params_from_state_dict` converts a flat torch state_dict (OIHW conv weights) to this form
 (strictly) and `init_resnet50` draws torchvision's initialisation.
 
+Stage depths: ResNet-50's are `LAYERS` = (3, 4, 6, 3) bottlenecks. `init_resnet50(key, layers=(1, 1, 1, 1))`
+draws a shallower trunk of the same stem, widths, strides and output (2048 channels at 1/32 of the
+input): far less to compile and run, for tests of the training machinery around the network. Every
+function here reads the depths from the parameter tree's structure (`stage_depths`: the number of
+blocks under `layer1`..`layer4`), which is static under `jax.jit`, so no depth argument is passed
+around; the torch conversion is ResNet-50's only.
+
 Batch norm:
 
 * inference (`resnet50_trunk`, `resnet50_features`): running statistics.
@@ -62,10 +69,22 @@ _BN_KEYS = ("weight", "bias", "running_mean", "running_var")
 # --------------------------------------------------------------------------------------------------
 
 
-def _blocks() -> Iterator[tuple[str, str, int, int, int, bool]]:
+def stage_depths(params: Mapping) -> tuple[int, ...]:
+    """The number of bottlenecks in each of the four stages of a parameter tree ((3, 4, 6, 3) for ResNet-50)."""
+    return tuple(len(params[f"layer{i + 1}"]) for i in range(len(WIDTHS)))
+
+
+def _check_depths(layers: tuple[int, ...]) -> tuple[int, ...]:
+    layers = tuple(layers)
+    if len(layers) != len(WIDTHS) or not all(isinstance(n, (int, np.integer)) and n >= 1 for n in layers):
+        raise ValueError(f"ResNet stage depths must be {len(WIDTHS)} positive integers, got {layers}")
+    return tuple(int(n) for n in layers)
+
+
+def _blocks(layers: tuple[int, ...] = LAYERS) -> Iterator[tuple[str, str, int, int, int, bool]]:
     """Yield (layer name, block index, in channels, width, stride, has downsample) per bottleneck."""
     inplanes = 64
-    for li, (n, width, stride) in enumerate(zip(LAYERS, WIDTHS, STRIDES, strict=True)):
+    for li, (n, width, stride) in enumerate(zip(layers, WIDTHS, STRIDES, strict=True)):
         for bi in range(n):
             s = stride if bi == 0 else 1
             down = bi == 0 and (s != 1 or inplanes != width * EXPANSION)
@@ -73,10 +92,10 @@ def _blocks() -> Iterator[tuple[str, str, int, int, int, bool]]:
             inplanes = width * EXPANSION
 
 
-def _conv_bn_specs() -> Iterator[tuple[str, str, tuple[int, int, int, int]]]:
+def _conv_bn_specs(layers: tuple[int, ...] = LAYERS) -> Iterator[tuple[str, str, tuple[int, int, int, int]]]:
     """Yield (conv path, BN path, OIHW weight shape) for every conv/BN pair, dotted torch names."""
     yield "conv1", "bn1", (64, 3, 7, 7)
-    for layer, b, cin, width, _, down in _blocks():
+    for layer, b, cin, width, _, down in _blocks(layers):
         p = f"{layer}.{b}"
         yield f"{p}.conv1", f"{p}.bn1", (width, cin, 1, 1)
         yield f"{p}.conv2", f"{p}.bn2", (width, width, 3, 3)
@@ -162,8 +181,8 @@ def resnet50_params_from_state_dict(
     return params, consumed
 
 
-def init_resnet50(key: jax.Array, dtype=jnp.float32) -> dict:
-    """torchvision's initialisation of the ResNet-50 trunk.
+def init_resnet50(key: jax.Array, dtype=jnp.float32, *, layers: tuple[int, ...] = LAYERS) -> dict:
+    """torchvision's initialisation of the ResNet-50 trunk (or of a shallower one, `layers`).
 
     Convolutions: kaiming normal, mode fan_out, ReLU gain: N(0, 2 / (out * kh * kw)); BN weight 1,
     bias 0, running mean 0, running variance 1 (torchvision's default `zero_init_residual=False`).
@@ -171,11 +190,15 @@ def init_resnet50(key: jax.Array, dtype=jnp.float32) -> dict:
     Args:
         key: a JAX PRNG key.
         dtype: parameter dtype.
+        layers: bottlenecks per stage (static); ResNet-50's (3, 4, 6, 3) by default.
 
     Returns:
         The nested parameter dict (HWIO conv weights).
+
+    Raises:
+        ValueError: `layers` is not four positive integers.
     """
-    specs = list(_conv_bn_specs())
+    specs = list(_conv_bn_specs(_check_depths(layers)))
     keys = jax.random.split(key, len(specs))
     params: dict = {}
     for k, (conv, bn, (o, i, kh, kw)) in zip(keys, specs, strict=True):
@@ -204,7 +227,7 @@ def fold_batch_norm(params: dict, eps: float = BN_EPS) -> dict:
         A new nested dict in folded form.
     """
     out = jax.tree.map(lambda a: a, params)  # a structural copy (leaves shared)
-    for conv, bn, _ in _conv_bn_specs():
+    for conv, bn, _ in _conv_bn_specs(stage_depths(params)):
         b = _get(params, bn)
         scale = b["weight"] * jax.lax.rsqrt(b["running_var"] + eps)
         _set(out, f"{conv}.weight", _get(params, f"{conv}.weight") * scale[None, None, None])
@@ -228,7 +251,7 @@ def update_running_stats(params: dict, batch_stats: dict, momentum: float = 0.1)
         New parameters with updated `running_mean` / `running_var`; all else unchanged.
     """
     out = jax.tree.map(lambda a: a, params)
-    for _, bn, _ in _conv_bn_specs():
+    for _, bn, _ in _conv_bn_specs(stage_depths(params)):
         s = _get(batch_stats, bn)
         b = dict(_get(params, bn))
         for stat, name in (("mean", "running_mean"), ("var", "running_var")):
@@ -318,7 +341,7 @@ def _trunk(params: Mapping, image: jax.Array, train) -> tuple[jax.Array, dict]:
     x = relu(_conv_bn(params, "conv1", "bn1", image, 2, 3, train))
     x = _max_pool_3x3_s2(x)
     inter = {"stem": x}
-    for layer, b, _, _, stride, down in _blocks():
+    for layer, b, _, _, stride, down in _blocks(stage_depths(params)):
         p = params[layer][b]
         t = None if train is None else (train[0], train[1], f"{layer}.{b}.")
         y = relu(_conv_bn(p, "conv1", "bn1", x, 1, 0, t))

@@ -113,7 +113,7 @@ def train_body(config: BodyTrainConfig, run_dir: str | Path, model: SmplxModel, 
                stop_after: int | None = None, progress: bool = True) -> dict[str, Any]:
     """Run (or resume) a body fine-tuning run; the trained network is `run_dir/body_regressor.npz`."""
     net = (load_frankmocap_body(config.init_from) if config.init_from
-           else init_body_regressor(jax.random.PRNGKey(config.seed)))
+           else init_body_regressor(jax.random.PRNGKey(config.seed), resnet_layers=config.resnet_layers))
     stream = MixedStream(datasets, [w for _, w in config.datasets], lambda sample, rng: sample,
                          lambda samples: body_training_batch(samples, config.image_size), seed=config.seed)
     eval_sets = dict(eval_sets or {})

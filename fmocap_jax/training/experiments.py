@@ -84,11 +84,11 @@ def _eval_value(evals: list[dict], dataset: str, key: str, step: int | None) -> 
     return None if value in (None, "") else float(value)
 
 
-def _preset(presets: dict, name: str, steps: int | None, model_path: str | None):
-    """The preset (with `steps` overridden) and the body model."""
+def _preset(presets: dict, name: str, model_path: str | None, **overrides):
+    """The preset (with the `overrides` that are not None, e.g. `steps`, `resnet_layers`) and the body model."""
     if name not in presets:
         raise ValueError(f"unknown preset {name!r}; `--list` shows them")
-    config = presets[name] if steps is None else dataclasses.replace(presets[name], steps=int(steps))
+    config = dataclasses.replace(presets[name], **{k: v for k, v in overrides.items() if v is not None})
     return config, load_smplx(model_path or default_model_path())
 
 
@@ -103,15 +103,17 @@ def _summary_json(name: str, summary: dict, config, run_dir: Path, key: str, lab
 
 def run_hand_preset(name: str, *, out: str | os.PathLike | None = None, data_root: str | None = None,
                     model_path: str | None = None, num_devices: int | None = None, steps: int | None = None,
-                    progress: bool = True, stop_after: int | None = None) -> dict[str, Any]:
+                    resnet_layers: tuple[int, ...] | None = None, progress: bool = True,
+                    stop_after: int | None = None) -> dict[str, Any]:
     """Run (or resume) a preset; returns the summary with a `"json"` entry for `--json` (`auc_first`,
-    `auc_last`: the 3D AUC 20-50 mm, linspace, on the first held-out set).
+    `auc_last`: the 3D AUC 20-50 mm, linspace, on the first held-out set). `steps` and `resnet_layers`
+    (the trunk's bottlenecks per stage), where given, override the preset's.
 
     Raises:
         ValueError: unknown preset. `FmocapError`s: missing datasets, a bad model file, a checkpoint of
         another configuration.
     """
-    config, model = _preset(HAND_PRESETS, name, steps, model_path)
+    config, model = _preset(HAND_PRESETS, name, model_path, steps=steps, resnet_layers=resnet_layers)
     synthetic = dict(model=model, seed=config.seed, synthetic_options=config.synthetic_options)
     datasets = [open_hand_dataset(d, data_root, synthetic_samples=config.synthetic_samples, **synthetic)
                 for d, _ in config.datasets]
@@ -138,10 +140,12 @@ starting network (FrankMocap's `extra_data/body_module/pretrained_weights/SMPLX-
 
 
 def run_body_preset(name: str, *, out=None, data_root: str | None = None, model_path: str | None = None,
-                    num_devices: int | None = None, steps: int | None = None, progress: bool = True,
+                    num_devices: int | None = None, steps: int | None = None,
+                    resnet_layers: tuple[int, ...] | None = None, progress: bool = True,
                     stop_after: int | None = None) -> dict[str, Any]:
-    """Run (or resume) a body preset; the summary's `"json"` has steps, losses and MPJPE first/last."""
-    config, model = _preset(BODY_PRESETS, name, steps, model_path)
+    """Run (or resume) a body preset; the summary's `"json"` has steps, losses and MPJPE first/last
+    (`steps`, `resnet_layers` as for `run_hand_preset`)."""
+    config, model = _preset(BODY_PRESETS, name, model_path, steps=steps, resnet_layers=resnet_layers)
     if config.init_from and data_root:
         config = dataclasses.replace(config, init_from=str(Path(data_root) / config.init_from))
     kw = dict(model=model, image_size=config.image_size, seed=config.seed)

@@ -186,7 +186,8 @@ def train_hand(
         return [{"dataset": name, **evaluate_hand_network(params, model, hand, samples, image_size=config.image_size)}
                 for name, samples in eval_sets.items()]
 
-    net = init_hand_regressor(jax.random.PRNGKey(config.seed) if key is None else key)
+    net = init_hand_regressor(jax.random.PRNGKey(config.seed) if key is None else key,
+                              resnet_layers=config.resnet_layers)
     summary = run_training(
         run_dir, config_json=config.to_json(), fingerprint=config.training_fingerprint(), params=net,
         optimizer_config=config.optimizer_config(), loss_fn=loss_fn, stream=stream,

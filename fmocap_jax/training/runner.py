@@ -82,6 +82,9 @@ class RunConfig:
     """Evaluate on at most this many samples per set (None: all)."""
     synthetic_samples: int = 4096
     """Size of a synthetic training set."""
+    resnet_layers: tuple[int, ...] = (3, 4, 6, 3)
+    """Bottlenecks per stage of a freshly initialised network's trunk: ResNet-50's by default; a
+    shallower trunk (e.g. (1, 1, 1, 1), `regressors.resnet.init_resnet50`) for quick runs of the machinery."""
 
     def to_json(self) -> dict:
         """Every field, JSON-able (tuples as lists, loss weights as dicts)."""
