@@ -69,15 +69,19 @@ def test_parse_camera():
 
 def test_a_file_is_paced_at_its_frame_rate(tmp_path):
     clip = _numbered_clip(tmp_path / "n.avi", 20, fps=20.0)  # 1 s
+    opened = time.perf_counter()
     with NewestFrame(clip) as capture:
         assert capture.paced and capture.fps == pytest.approx(20.0)
-        started = time.perf_counter()
-        taken = []
+        frames = []
         while (frame := capture.take(timeout=5.0)) is not None:
-            taken.append(frame.index)
-        elapsed = time.perf_counter() - started
+            frames.append(frame)
     assert capture.ended and not capture.lost
-    assert 0.8 < elapsed < 3.0, elapsed  # played in about its own second, not decoded flat out
+    taken = [f.index for f in frames]
+    # not decoded flat out: no frame is read before its time in the file (frame i at i / 20 s after
+    # the start, which is after `opened`). Load only delays frames, so this holds on any machine; how
+    # close to its own second the clip plays is measured by experiments/bench_capture.py.
+    early = [f.index / capture.fps - (f.captured - opened) for f in frames]
+    assert max(early) <= 1e-3, early  # (a timed wait may wake a clock tick early)
     assert taken == sorted(taken) and taken[-1] == 19
     assert capture.captured == 20 and capture.dropped + len(taken) == 20
 

@@ -9,7 +9,6 @@ degenerate inputs, jit and vmap.
 """
 
 import functools
-import time
 
 import jax
 import jax.numpy as jnp
@@ -303,7 +302,7 @@ def test_degenerate_inputs_stay_finite(model, case):
         np.testing.assert_allclose(np.asarray(predicted.params.global_orient[:3]), 0.0, atol=1e-5)
 
 
-def test_jit_single_matches_vmap_and_is_fast(model, case):
+def test_jit_single_matches_vmap_and_compiles_once(model, case):
     pose = jnp.asarray(case["pose"], jnp.float32)
     visibility = jnp.asarray(case["visibility"])
     single = mp.body_prediction_from_world_landmarks(model, pose[3], visibility[3])
@@ -316,17 +315,12 @@ def test_jit_single_matches_vmap_and_is_fast(model, case):
     with pytest.raises(ValueError, match="side"):
         mp.hand_params_from_world_landmarks(model, hand[3], "middle")
 
-    def per_call(fn, *args, repeats=50):
-        jax.block_until_ready(fn(*args))
-        start = time.perf_counter()
-        for _ in range(repeats):
-            jax.block_until_ready(fn(*args))
-        return (time.perf_counter() - start) / repeats * 1e3
-
-    body_one = per_call(mp.body_prediction_from_world_landmarks, model, pose[3], visibility[3])
-    body_many = per_call(body_batch, model, pose, visibility) / N
-    hand_one = per_call(functools.partial(mp.hand_params_from_world_landmarks, side="left"), model, hand[3])
-    hand_many = per_call(hand_batch["left"], model, hand) / N
-    print(f"\nms per person: body single {body_one:.3f}, batched {body_many:.3f}; "
-          f"ms per hand: single {hand_one:.3f}, batched {hand_many:.3f}")
-    assert body_one < 20.0 and hand_one < 20.0  # generous: a loaded shared CPU
+    # one compiled program per function (and hand side) serves every person: later people compile
+    # nothing (their per-call cost, single against batched: experiments/bench_mediapipe_regressors.py)
+    body_programs = mp.body_prediction_from_world_landmarks._cache_size()
+    hand_programs = mp.hand_params_from_world_landmarks._cache_size()
+    for i in range(N):
+        mp.body_prediction_from_world_landmarks(model, pose[i], visibility[i])
+        mp.hand_params_from_world_landmarks(model, hand[i], side="left")
+    assert mp.body_prediction_from_world_landmarks._cache_size() == body_programs
+    assert mp.hand_params_from_world_landmarks._cache_size() == hand_programs

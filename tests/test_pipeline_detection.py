@@ -1,10 +1,10 @@
 """Detections: OpenPose JSON files, the box rules, and linking people across frames into tracks."""
 
 import json
-import time
 
 import numpy as np
 import pytest
+from scipy.optimize import linear_sum_assignment
 
 from fmocap_jax.errors import FmocapError
 from fmocap_jax.integration.keypoints import OPENPOSE_BODY25_HANDS as OP
@@ -14,7 +14,8 @@ from fmocap_jax.pipeline.detection import (
     hand_box_from_points,
 )
 from fmocap_jax.pipeline.openpose import OpenPoseFolder, read_openpose_frame, write_openpose_frame
-from fmocap_jax.pipeline.tracking import Tracker, link_tracks
+from fmocap_jax.pipeline import tracking
+from fmocap_jax.pipeline.tracking import DEFAULT_MAX_GAP, Tracker, link_tracks
 
 SHAPE = (480, 640, 3)
 BODY = OP.part_mask("body")
@@ -302,14 +303,24 @@ def test_tracker_online_matches_batch_and_is_deterministic():
     assert link_tracks([]) == [] and link_tracks([[], []]) == [[], []]
 
 
-def test_link_tracks_is_fast():
+def test_link_tracks_work_is_linear_in_frames(monkeypatch):
+    """Each frame solves one assignment of the live tracks against its detections: a long video costs
+    no more per frame than a short one (ended tracks are dropped, nothing is re-linked)."""
     frames = [[det(person(100 + 0.5 * t + 200 * k, 240, seed=k)) for k in range(3)] for t in range(300)]
-    frames = frames * 10  # 3000 frames, 3 people
-    start = time.perf_counter()
+    frames = frames * 10  # 3000 frames, 3 people, who jump back every 300 frames (new tracks)
+    shapes = []
+
+    def counting(cost):
+        shapes.append(cost.shape)
+        return linear_sum_assignment(cost)
+
+    monkeypatch.setattr(tracking, "linear_sum_assignment", counting)
     ids = link_tracks(frames)
-    elapsed = time.perf_counter() - start
-    assert elapsed < 3.0, elapsed  # typically well under 1 s
     assert len(ids) == 3000 and all(len(f) == 3 for f in ids)
+    assert len(shapes) == 2999  # one assignment a frame after the first
+    # at most the 3 people's tracks plus those ended by the last jump, still within max_gap
+    assert max(t for t, _ in shapes) <= 6 and {d for _, d in shapes} == {3}
+    assert sum(t * d for t, d in shapes) <= 3000 * 3 * 3 + 10 * DEFAULT_MAX_GAP * 3 * 3
 
 
 def test_tracker_rejects_bad_arguments():
