@@ -5,6 +5,7 @@ and implicit rank promotion is an error, so broadcasting bugs fail loudly.
 """
 
 import atexit
+import contextlib
 import os
 import shutil
 import subprocess
@@ -34,6 +35,102 @@ def embedded_model_path():
     from fmocap_jax.body.synthetic import default_model_path
 
     return default_model_path()
+
+
+# --------------------------------------------------------------------------------------------------
+# The pipeline runs that several files read, made once per test process. Read-only: a test that
+# changes a run's folder copies it first.
+# --------------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="session")
+def demo_clip(embedded_model_path, tmp_path_factory):
+    """`pipeline.demo_clip.write_demo_clip` of the embedded model (`helpers.DEMO_CLIP_FRAMES` frames
+    of `helpers.DEMO_CLIP_SIZE`): the video, its simulated OpenPose keypoint files, the truth and
+    detections."""
+    from fmocap_jax import load_smplx
+    from fmocap_jax.pipeline.demo_clip import write_demo_clip
+
+    from helpers import DEMO_CLIP_FRAMES, DEMO_CLIP_SIZE
+
+    return write_demo_clip(tmp_path_factory.mktemp("demo_clip"), load_smplx(embedded_model_path),
+                           num_frames=DEMO_CLIP_FRAMES, size=DEMO_CLIP_SIZE)
+
+
+@pytest.fixture(scope="session")
+def untrained_run(demo_clip, embedded_model_path, tmp_path_factory):
+    """(run folder, `RunReport`): `fmocap run` on the demo clip as a user without weights runs it:
+    untrained modules fitted to the keypoints (`--mode optimize`), chunks of 2, `--export bvh,pkl,obj`,
+    `--render png`."""
+    from fmocap_jax import load_smplx
+    from fmocap_jax.pipeline.modules import NetworkRegressors
+    from fmocap_jax.pipeline.run import run_pipeline
+
+    from helpers import UNTRAINED_RUN_OUTPUTS, pipeline_options
+
+    model = load_smplx(embedded_model_path)
+    out = tmp_path_factory.mktemp("untrained_run") / "out"
+    report = run_pipeline(demo_clip.video, out, pipeline_options(demo_clip, **UNTRAINED_RUN_OUTPUTS),
+                          regressors=NetworkRegressors(model), model=model)
+    return out, report
+
+
+@pytest.fixture(scope="session")
+def network_files(tmp_path_factory):
+    """(body, hand): freshly initialised body and hand networks saved in our `.npz` format (the same
+    compute as FrankMocap's trained ones)."""
+    from fmocap_jax.regressors.frankmocap import init_body_regressor, init_hand_regressor, save_regressor
+
+    folder = tmp_path_factory.mktemp("nets")
+    key_hand, key_body = jax.random.split(jax.random.PRNGKey(0))
+    save_regressor(folder / "hand.npz", init_hand_regressor(key_hand))
+    save_regressor(folder / "body.npz", init_body_regressor(key_body))
+    return folder / "body.npz", folder / "hand.npz"
+
+
+@pytest.fixture(scope="session")
+def network_run(demo_clip, network_files, embedded_model_path, tmp_path_factory):
+    """(run folder, argv): `fmocap run --mode copy-paste` (in-process `cli.main(argv)`) on the demo
+    clip with both networks (`network_files`) and its OpenPose keypoints (`--detector openpose`),
+    chunks of 4, `--export pkl`.
+    `argv + ["--resume"]` resumes it."""
+    from fmocap_jax.cli import main
+
+    out = tmp_path_factory.mktemp("network_run") / "out"
+    body, hand = network_files
+    argv = ["run", str(demo_clip.video), "--out", str(out), "--mode", "copy-paste", "--detector", "openpose", "--keypoints",
+            str(demo_clip.keypoints_dir), "--smplx-model", str(embedded_model_path), "--body-checkpoint", str(body),
+            "--hand-checkpoint", str(hand), "--export", "pkl", "--chunk", "4", "--quiet"]
+    with jax_options_kept():
+        code = main(argv)
+    assert code == 0, f"fmocap {' '.join(argv)} exited {code}"
+    return out, argv
+
+
+@contextlib.contextmanager
+def jax_options_kept():
+    """Every JAX option as it was before the block, after it: `cli.main`, which the command-line tests
+    call in-process, sets options for the command's own process (synchronous CPU dispatch, the compile
+    cache's settings) that must not carry over to the tests after it. JAX's persistent cache is
+    reopened where one of its options changed (it reads them once)."""
+    before = jax.config.values  # a copy
+    try:
+        yield
+    finally:
+        after = jax.config.values
+        changed = {name: value for name, value in before.items() if after.get(name) != value}
+        for name, value in changed.items():
+            jax.config.update(name, value)
+        if any("cache" in name for name in changed):
+            from jax.experimental.compilation_cache import compilation_cache
+
+            compilation_cache.reset_cache()
+
+
+@pytest.fixture(autouse=True)
+def _jax_options_restored():
+    """`jax_options_kept` around every test."""
+    with jax_options_kept():
+        yield
 
 
 ULTRALYTICS_WHEEL = "ultralytics==8.4.190"

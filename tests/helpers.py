@@ -1,4 +1,5 @@
-"""Shared test helpers: random SMPL-X model files in the official layout, and file-format utilities.
+"""Shared test helpers: random SMPL-X model files in the official layout, file-format utilities, and
+the pipeline tests' shared clip, run options and one-line-error check.
 
 `random_smplx_arrays` makes random-valued arrays of the official shapes (see
 `docs/smplx-format.md`); `write_smplx` writes them as `.npz` or `.pkl` the way the official
@@ -200,3 +201,39 @@ def _random_weights(rng: np.random.Generator, num_verts: int) -> np.ndarray:
 def _random_orthonormal(rng: np.random.Generator, size: int) -> np.ndarray:
     q, _ = np.linalg.qr(rng.standard_normal((size, size)))
     return q
+
+
+# --------------------------------------------------------------------------------------------------
+# The pipeline tests (the shared clip and runs are fixtures in conftest.py)
+# --------------------------------------------------------------------------------------------------
+
+DEMO_CLIP_FRAMES = 8
+DEMO_CLIP_SIZE = (240, 320)
+"""The shared demo clip's length and (H, W) in pixels: the pipeline tests that need no other clip use
+it, so the programs that depend on its shapes (a chunk's fit, the render) compile once per process."""
+
+UNTRAINED_RUN_OUTPUTS = {"exports": ("bvh", "pkl", "obj"), "render": "png"}
+"""The outputs of conftest's `untrained_run` (besides `pipeline_options`)."""
+
+
+def pipeline_options(clip, **fields):
+    """`RunOptions` of a test run on `clip` (a `DemoClip`): its OpenPose keypoints, `--mode optimize`,
+    chunks of 2, no progress lines; `fields` override or add options."""
+    from fmocap_jax.pipeline.run import RunOptions
+
+    return RunOptions(**{"mode": "optimize", "keypoints": clip.keypoints_dir, "chunk": 2, "progress": False, **fields})
+
+
+def one_line_error(capsys, argv: list[str], *needles: str) -> str:
+    """Runs `fmocap ARGV` in-process and checks that it exits 2 with one `fmocap: error:` line, no
+    traceback, holding every needle; returns that line."""
+    from fmocap_jax.cli import main
+
+    code = main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    errors = [line for line in err if line.startswith("fmocap: error:")]
+    assert code == 2 and len(errors) == 1, err
+    assert "Traceback" not in "\n".join(err)
+    for needle in needles:
+        assert needle in errors[0], errors[0]
+    return errors[0]

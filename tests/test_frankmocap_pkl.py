@@ -1,13 +1,14 @@
 """`fmocap run --export pkl` against FrankMocap's `save_pred_to_pkl` (its demo's `--save_pred_pkl`).
 
-One run of `run_pipeline` on a 2-frame clip with both networks (initialised weights, copy-and-paste,
-the networks' programs shared with `test_pipeline_run.py`), then the pickles are checked key by key
-against the table below (written from FrankMocap's `integration/copy_and_paste.py`,
-`bodymocap/body_mocap_api.py`, `handmocap/hand_mocap_api.py`, `mocap_utils/demo_utils.py`), the
-networks' own wrists and hand outputs against a rerun of the module stage, the 49 joints against
-FrankMocap's rule applied to `smplx`'s own output, and the mesh as FrankMocap's reader
-(`demo/demo_visualize_prediction.py`) rebuilds it. Missing modules, the extra regressor option and
-older run folders are checked on the same run's records, without another run.
+One run: conftest's `network_run` (`fmocap run --export pkl` on the shared 8-frame demo clip with both
+networks, initialised weights, copy-and-paste; `test_pipeline_run.py`'s copy-and-paste test reads it
+too), then the pickles are checked key by key against the table below (written from FrankMocap's
+`integration/copy_and_paste.py`, `bodymocap/body_mocap_api.py`, `handmocap/hand_mocap_api.py`,
+`mocap_utils/demo_utils.py`), the networks' own wrists and hand outputs against a rerun of the module
+stage, the 49 joints against FrankMocap's rule applied to `smplx`'s own output, and the mesh as
+FrankMocap's reader (`demo/demo_visualize_prediction.py`) rebuilds it (these recomputations on
+`CHECKED_FRAMES`, a frame of each chunk). Missing modules, the extra regressor option and older run
+folders are checked on the same run's records, without another run.
 """
 
 from __future__ import annotations
@@ -19,34 +20,32 @@ import shutil
 from collections import OrderedDict
 
 import cv2
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 import smplx
 import torch
 
-from fmocap_jax.body.body_model import SmplxParams, smplx_forward
+from fmocap_jax.body.body_model import SmplxParams, load_smplx, smplx_forward
 from fmocap_jax.body.spin_joints import default_extra_regressor
-from fmocap_jax.cli import main
 from fmocap_jax.errors import FmocapError
 from fmocap_jax.geometry.camera import CropInfo, body_camera_to_image
 from fmocap_jax.geometry.rotation import axis_angle_to_matrix
 from fmocap_jax.integration.wrist import wrist_global_rotmats
-from fmocap_jax.pipeline.demo_clip import write_demo_clip
 from fmocap_jax.pipeline.exports import read_track
 from fmocap_jax.pipeline.frankmocap_pkl import write_frankmocap_pickles
 from fmocap_jax.pipeline.modules import NetworkRegressors
 from fmocap_jax.pipeline.openpose import OpenPoseFolder
 from fmocap_jax.pipeline.records import ModuleOutputs, read_frame_record, record_path
-from fmocap_jax.pipeline.run import RunOptions, run_pipeline
 from fmocap_jax.pipeline.sources import open_source
 from fmocap_jax.regressors.frankmocap import load_frankmocap_body, load_frankmocap_hand
 from fmocap_jax.regressors.preprocess import hand_crop
-from test_pipeline_run import _one_line_error, model, network_files  # noqa: F401  (shared fixtures)
+from helpers import DEMO_CLIP_FRAMES, DEMO_CLIP_SIZE, one_line_error
 
-NUM_FRAMES = 2
-SIZE = (240, 320)
+NUM_FRAMES = DEMO_CLIP_FRAMES
+SIZE = DEMO_CLIP_SIZE
+CHECKED_FRAMES = (0, 5)
+"""The frames whose pickles are checked against a recomputation (one in each chunk of 4)."""
 F32 = np.float32
 
 # FrankMocap's per-person entry without --save_mesh: key -> (type, shape, dtype); "float" is a Python
@@ -92,18 +91,14 @@ WRIST = {"left": 20, "right": 21}
 
 
 @pytest.fixture(scope="module")
-def clip(model, tmp_path_factory):
-    return write_demo_clip(tmp_path_factory.mktemp("clip2"), model, num_frames=NUM_FRAMES, size=SIZE)
+def model(embedded_model_path):
+    return load_smplx(embedded_model_path)
 
 
 @pytest.fixture(scope="module")
-def run(model, clip, network_files, embedded_model_path, tmp_path_factory):
-    body, hand = network_files
-    out = tmp_path_factory.mktemp("pkl") / "out"
-    options = RunOptions(mode="copy-paste", keypoints=clip.keypoints_dir, smplx_model=embedded_model_path,
-                         body_checkpoint=body, hand_checkpoint=hand, exports=("pkl",), chunk=4, progress=False)
-    run_pipeline(clip.video, out, options, model=model)
-    return out
+def run(network_run):
+    """The folder of conftest's `network_run` (read-only)."""
+    return network_run[0]
 
 
 def _load(out, frame: int) -> dict:
@@ -205,15 +200,15 @@ def test_pickles_load_with_numpy_1_names(run):
     assert names == {"collections OrderedDict", "numpy.core.multiarray _reconstruct", "numpy ndarray", "numpy dtype"}
 
 
-def test_the_networks_own_wrists_and_hand_outputs(run, model, clip, network_files):
+def test_the_networks_own_wrists_and_hand_outputs(run, model, demo_clip, network_files):
     """`*_orient_body`: the body network's wrist (local) and on its chain (global);
     `*_global_orient_hand`: the hand network's; `*_local_orient_hand`: Γ of it, which copy-and-paste
     pastes into `pred_body_pose`; hand betas, cameras and crops: the hand module's. Checked against a
     rerun of the module stage on the frame."""
     body_file, hand_file = network_files
     nets = NetworkRegressors(model, load_frankmocap_body(body_file), load_frankmocap_hand(hand_file))
-    folder = OpenPoseFolder(clip.keypoints_dir, NUM_FRAMES)
-    for frame in open_source(clip.video).frames():
+    folder = OpenPoseFolder(demo_clip.keypoints_dir, NUM_FRAMES)
+    for frame in (f for f in open_source(demo_clip.video).frames() if f.index in CHECKED_FRAMES):
         dets = folder.detections(frame.index, frame.name, frame.image.shape)
         (pred,), = nets.predict([(frame, dets)])
         person = _load(run, frame.index)["pred_output_list"][0]
@@ -250,7 +245,7 @@ def test_49_joints_and_the_mesh_as_frankmocaps_reader_rebuilds_them(run, model, 
     regressor applied to the image-space vertices; the reader's mesh lands where ours does."""
     track = read_track(run / "tracks" / "track_000.npz")
     extra = default_extra_regressor(model).astype(np.float64)
-    for frame in range(NUM_FRAMES):
+    for frame in CHECKED_FRAMES:
         person = _load(run, frame)["pred_output_list"][0]
         cam, scale, top_left = person["pred_camera"], person["bbox_scale_ratio"], person["bbox_top_left"]
         vertices, joints = _reader_body(embedded_model_path, person)
@@ -281,7 +276,7 @@ def test_an_extra_joint_regressor_file_gives_the_extra_rows(run, model, tmp_path
     out = tmp_path / "out"
     out.mkdir()
     write_frankmocap_pickles(out, model, _video(run), records, _people(records), path)
-    for frame in range(NUM_FRAMES):
+    for frame in CHECKED_FRAMES:
         person = _load(out, frame)["pred_output_list"][0]
         vertices, _ = _reader_body(embedded_model_path, person)
         vertices_img = _frankmocap_image_points(vertices, person["pred_camera"], person["bbox_scale_ratio"],
@@ -293,8 +288,8 @@ def test_an_extra_joint_regressor_file_gives_the_extra_rows(run, model, tmp_path
         np.testing.assert_array_equal(person["pred_body_joints_img"][others], default[others])
 
 
-def test_image_paths_a_video_frame_written_beside_the_pkl_and_a_folder_file(run, model, clip, tmp_path):
-    frames = list(open_source(clip.video).frames())
+def test_image_paths_a_video_frame_written_beside_the_pkl_and_a_folder_file(run, model, demo_clip, tmp_path):
+    frames = list(open_source(demo_clip.video).frames())
     for frame in frames:
         path = _load(run, frame.index)["image_path"]
         assert path == str((run / "mocap" / f"{frame.name}.jpg").absolute())
@@ -345,8 +340,8 @@ def test_missing_modules_give_frankmocaps_none_entries_and_the_fit(run, model, t
         np.testing.assert_allclose(_rot(entry[f"{side}_hand_global_orient_body"]), fitted[h], atol=2e-5)
 
 
-def test_bad_extra_joint_regressor_exits_2_with_one_line(tmp_path, capsys, model, clip, embedded_model_path):
-    base = ["run", str(clip.video), "--keypoints", str(clip.keypoints_dir), "--smplx-model", str(embedded_model_path),
+def test_bad_extra_joint_regressor_exits_2_with_one_line(tmp_path, capsys, model, demo_clip, embedded_model_path):
+    base = ["run", str(demo_clip.video), "--keypoints", str(demo_clip.keypoints_dir), "--smplx-model", str(embedded_model_path),
             "--export", "pkl", "--quiet"]
     wrong = tmp_path / "wrong_shape.npy"
     np.save(wrong, np.zeros((9, 10)))
@@ -358,13 +353,13 @@ def test_bad_extra_joint_regressor_exits_2_with_one_line(tmp_path, capsys, model
     garbage.write_bytes(b"not an npy file")
     for path, needle in ((wrong, "(9, 10)"), (nan, "non-finite"), (garbage, "garbage.npy"),
                          (tmp_path / "absent.npy", "absent.npy")):
-        _one_line_error(capsys, [*base, "--out", str(tmp_path / "o"), "--extra-joint-regressor", str(path)], needle)
-    _one_line_error(capsys, ["run", str(clip.video), "--keypoints", str(clip.keypoints_dir), "--out",
-                             str(tmp_path / "o"), "--extra-joint-regressor", str(wrong)], "--export pkl")
+        one_line_error(capsys, [*base, "--out", str(tmp_path / "o"), "--extra-joint-regressor", str(path)], needle)
+    one_line_error(capsys, ["run", str(demo_clip.video), "--keypoints", str(demo_clip.keypoints_dir), "--out",
+                            str(tmp_path / "o"), "--extra-joint-regressor", str(wrong)], "--export pkl")
 
 
-def test_a_run_folder_of_an_older_version_is_refused_on_resume(run, tmp_path, capsys, clip, network_files,
-                                                               embedded_model_path):
+def test_a_run_folder_of_an_older_version_is_refused_on_resume(network_run, tmp_path, capsys):
+    run, argv = network_run
     old = tmp_path / "old"
     shutil.copytree(run, old)
     record = old / "frames" / "000000.npz"
@@ -373,8 +368,5 @@ def test_a_run_folder_of_an_older_version_is_refused_on_resume(run, tmp_path, ca
     np.savez(record, **arrays)
     with pytest.raises(FmocapError, match="older"):
         read_frame_record(record)
-    body, hand = network_files
-    _one_line_error(capsys, ["run", str(clip.video), "--out", str(old), "--mode", "copy-paste", "--keypoints",
-                             str(clip.keypoints_dir), "--smplx-model", str(embedded_model_path),
-                             "--body-checkpoint", str(body), "--hand-checkpoint", str(hand), "--export", "pkl",
-                             "--chunk", "4", "--resume", "--quiet"], "older")
+    same_command = [str(old) if arg == str(run) else arg for arg in argv]  # the run's own options
+    one_line_error(capsys, [*same_command, "--resume"], "older")

@@ -1,14 +1,15 @@
 """`fmocap run` / `run_pipeline`: resume, folders, several people, exports, rendering, bad input.
 
-One small synthetic clip (8 frames, 240 x 320) is shared; every fitting run uses the same fit
-configuration, so the Levenberg-Marquardt program compiles once for the module (~30 s).
+The tests read conftest's shared demo clip (8 frames, 240 x 320) and its shared runs (`untrained_run`:
+fitted, exported and rendered; `network_run`: both networks, copy-and-paste); every fitting run uses
+the same fit configuration, so the Levenberg-Marquardt program compiles once per process (~30 s),
+and a test that needs other outputs of the same frames resumes a copy of a shared run's records.
 The end-to-end accuracy of the whole demo is in `test_cli.py::test_demo_end_to_end_accuracy_and_outputs`.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import pickle
 import shutil
 import signal
@@ -30,15 +31,15 @@ from fmocap_jax.body.bvh import bvh_joint_positions, read_bvh
 from fmocap_jax.geometry.camera import CropInfo, body_camera_for_crop, body_camera_to_image
 from fmocap_jax.cli import main
 from fmocap_jax.integration.keypoints import OPENPOSE_BODY25_HANDS
-from fmocap_jax.pipeline.demo_clip import write_demo_clip
 from fmocap_jax.pipeline.exports import read_track
 from fmocap_jax.pipeline.modules import NetworkRegressors, _rest_keypoints, mean_body_prediction
 from fmocap_jax.pipeline.openpose import write_openpose_frame
 from fmocap_jax.pipeline.records import PARAM_FIELDS
 from fmocap_jax.pipeline.run import RunOptions, run_pipeline
 from fmocap_jax.pipeline.sources import open_source
+from helpers import DEMO_CLIP_FRAMES, UNTRAINED_RUN_OUTPUTS, one_line_error, pipeline_options
 
-NUM_FRAMES = 8
+NUM_FRAMES = DEMO_CLIP_FRAMES
 
 
 @pytest.fixture(scope="module")
@@ -46,30 +47,14 @@ def model(embedded_model_path):
     return load_smplx(embedded_model_path)
 
 
-@pytest.fixture(scope="module")
-def clip(model, tmp_path_factory):
-    return write_demo_clip(tmp_path_factory.mktemp("clip"), model, num_frames=NUM_FRAMES, size=(240, 320))
-
-
-def _options(clip, **kw) -> RunOptions:
-    return RunOptions(**{"mode": "optimize", "keypoints": clip.keypoints_dir, "chunk": 2, "progress": False, **kw})
-
-
 def _run(model, clip, out, **kw):
-    return run_pipeline(clip.video, out, _options(clip, **kw), regressors=NetworkRegressors(model), model=model)
+    return run_pipeline(clip.video, out, pipeline_options(clip, **kw), regressors=NetworkRegressors(model), model=model)
 
 
 def _without_timings(summary: dict) -> dict:
     for frame in summary["frames"]:
         frame.pop("timings_s")
     return summary
-
-
-@pytest.fixture(scope="module")
-def full_run(model, clip, tmp_path_factory):
-    out = tmp_path_factory.mktemp("full") / "out"
-    report = _run(model, clip, out, exports=("bvh", "pkl", "obj"), render="png")
-    return out, report
 
 
 class _Interrupt:
@@ -85,20 +70,20 @@ class _Interrupt:
         return self.inner.predict(frames)
 
 
-def test_resume_after_an_interruption_gives_the_uninterrupted_outputs(model, clip, full_run, tmp_path):
-    reference, _ = full_run
+def test_resume_after_an_interruption_gives_the_uninterrupted_outputs(model, demo_clip, untrained_run, tmp_path):
+    reference, _ = untrained_run
     out = tmp_path / "out"
-    options = _options(clip, exports=("bvh", "pkl", "obj"), render="png")
+    options = pipeline_options(demo_clip, **UNTRAINED_RUN_OUTPUTS)
     with pytest.raises(KeyboardInterrupt):
-        run_pipeline(clip.video, out, options, regressors=_Interrupt(model, stop_at=5), model=model)
+        run_pipeline(demo_clip.video, out, options, regressors=_Interrupt(model, stop_at=5), model=model)
     done = sorted(p.name for p in (out / "frames").glob("*.npz"))
     assert done == [f"{i:06d}.npz" for i in range(4)], "the finished chunks are kept, the stopped one is not"
     assert not (out / "summary.json").exists()
 
     with pytest.raises(Exception, match="--resume"):  # a second run without --resume refuses the folder
-        run_pipeline(clip.video, out, options, regressors=NetworkRegressors(model), model=model)
-    report = run_pipeline(clip.video, out, _options(clip, exports=("bvh", "pkl", "obj"), render="png", resume=True),
-                          regressors=NetworkRegressors(model), model=model)
+        run_pipeline(demo_clip.video, out, options, regressors=NetworkRegressors(model), model=model)
+    options = pipeline_options(demo_clip, **UNTRAINED_RUN_OUTPUTS, resume=True)
+    report = run_pipeline(demo_clip.video, out, options, regressors=NetworkRegressors(model), model=model)
     assert report.frames_resumed == 4 and report.num_frames == NUM_FRAMES
 
     a, b = read_track(reference / "tracks" / "track_000.npz"), read_track(out / "tracks" / "track_000.npz")
@@ -119,14 +104,21 @@ def test_resume_after_an_interruption_gives_the_uninterrupted_outputs(model, cli
     assert pickles[0] == pickles[1]
 
 
-def test_smoothing_keeps_the_track_near_its_frames(model, clip, full_run, tmp_path):
+def test_smoothing_keeps_the_track_near_its_frames(model, demo_clip, untrained_run, tmp_path):
     """Smoothed rotations stay near the raw ones (the untrained fits' orientation jumps by up to
     ~30 degrees between frames here): in particular the global orientation, a half turn about x
-    whose rotation vector flips sign between frames (averaged per component it would be ~180 off)."""
+    whose rotation vector flips sign between frames (averaged per component it would be ~180 off).
+    The smoothed run resumes the unsmoothed one's records (`--smooth` acts on the tracks only, so a
+    resumed run may add it), so nothing is fitted again."""
     from fmocap_jax.geometry.rotation import axis_angle_to_matrix
 
-    _run(model, clip, tmp_path / "out", smooth=True)
-    raw, smooth = read_track(full_run[0] / "tracks" / "track_000.npz"), read_track(tmp_path / "out" / "tracks" / "track_000.npz")
+    out = tmp_path / "out"
+    shutil.copytree(untrained_run[0], out, ignore=shutil.ignore_patterns("tracks", "summary.json", "render", "meshes",
+                                                                         "mocap"))
+    report = _run(model, demo_clip, out, smooth=True, resume=True)
+    assert report.frames_resumed == NUM_FRAMES
+    raw = read_track(untrained_run[0] / "tracks" / "track_000.npz")
+    smooth = read_track(out / "tracks" / "track_000.npz")
     assert bool(smooth["smoothed"]) and not bool(raw["smoothed"])
     for field in ("global_orient", "body_pose"):
         a = jax.vmap(axis_angle_to_matrix)(jnp.asarray(raw[field]).reshape(-1, 3))
@@ -137,16 +129,16 @@ def test_smoothing_keeps_the_track_near_its_frames(model, clip, full_run, tmp_pa
     assert not np.array_equal(raw["body_pose"], smooth["body_pose"])
 
 
-def test_resume_with_other_options_is_refused(model, clip, full_run, tmp_path):
+def test_resume_with_other_options_is_refused(model, demo_clip, untrained_run, tmp_path):
     out = tmp_path / "out"
-    shutil.copytree(full_run[0], out)
+    shutil.copytree(untrained_run[0], out)
     with pytest.raises(Exception, match="other options"):
-        run_pipeline(clip.video, out, _options(clip, resume=True, hand_pose_dims=3),
+        run_pipeline(demo_clip.video, out, pipeline_options(demo_clip, resume=True, hand_pose_dims=3),
                      regressors=NetworkRegressors(model), model=model)
 
 
-def test_summary_records_every_frame_and_the_fit(full_run, clip):
-    out, report = full_run
+def test_summary_records_every_frame_and_the_fit(untrained_run, demo_clip):
+    out, report = untrained_run
     summary = json.loads((out / "summary.json").read_text())
     assert summary["num_frames"] == NUM_FRAMES == len(summary["frames"]) == report.num_frames
     assert summary["mode"] == "optimize" and any("untrained" in note for note in summary["notes"])
@@ -167,15 +159,15 @@ def test_summary_records_every_frame_and_the_fit(full_run, clip):
     assert track["joints_image"].shape == (NUM_FRAMES, 127, 2)
     assert np.isfinite(track["reproj_px"]).all()
     # The recorded error is the fitted track's: recompute it from the track's joints and the detections.
-    detected = clip.detections[:, :, :2]
+    detected = demo_clip.detections[:, :, :2]
     ids = OPENPOSE_BODY25_HANDS.model_joint_ids
     used = OPENPOSE_BODY25_HANDS.weight_array > 0
     errors = np.linalg.norm(track["joints_image"][:, ids] - detected, axis=-1)[:, used].mean(axis=1)
     np.testing.assert_allclose(errors, track["reproj_px"], rtol=1e-3, atol=1e-3)
 
 
-def test_bvh_holds_the_tracks_skeleton_motion(model, full_run):
-    out, _ = full_run
+def test_bvh_holds_the_tracks_skeleton_motion(model, untrained_run):
+    out, _ = untrained_run
     track = read_track(out / "tracks" / "track_000.npz")
     motion = read_bvh(out / "tracks" / "track_000.bvh")
     assert motion.motion.shape[0] == NUM_FRAMES
@@ -196,11 +188,11 @@ def test_bvh_holds_the_tracks_skeleton_motion(model, full_run):
     np.testing.assert_allclose(bvh[:, 0, 1] - bvh[0, 0, 1], -(pelvis_px[:, 1] - pelvis_px[0, 1]) / ppm, atol=1e-4)
 
 
-def test_frankmocap_pickles_of_an_untrained_run(full_run):
+def test_frankmocap_pickles_of_an_untrained_run(untrained_run):
     """Without weights no network ran: the hand networks' keys are None (as FrankMocap writes for a
     missing hand), the body's wrists are the fitted body's. (Every key against FrankMocap's:
     `test_frankmocap_pkl.py`.)"""
-    out, _ = full_run
+    out, _ = untrained_run
     with open(out / "mocap" / "clip_000000000003_prediction_result.pkl", "rb") as f:
         data = pickle.load(f)
     assert data["smpl_type"] == "smplx" and data["demo_type"] == "frank"
@@ -222,9 +214,9 @@ def test_frankmocap_pickles_of_an_untrained_run(full_run):
     assert set(data["hand_bbox_list"][0]) == {"left_hand", "right_hand"}
 
 
-def test_render_draws_the_mesh_where_it_projects(model, full_run, clip):
-    out, _ = full_run
-    frames = list(open_source(clip.video).frames())
+def test_render_draws_the_mesh_where_it_projects(model, untrained_run, demo_clip):
+    out, _ = untrained_run
+    frames = list(open_source(demo_clip.video).frames())
     pictures = sorted((out / "render").glob("*.png"))
     assert len(pictures) == NUM_FRAMES
     track = read_track(out / "tracks" / "track_000.npz")
@@ -244,17 +236,17 @@ def test_render_draws_the_mesh_where_it_projects(model, full_run, clip):
     assert (picture[:, 320:] != picture[0, 320]).any(axis=2).sum() > 500  # the side view shows the person
 
 
-def test_render_keypoints_marks_the_detections_and_the_fit(model, full_run, clip, tmp_path):
+def test_render_keypoints_marks_the_detections_and_the_fit(model, untrained_run, demo_clip, tmp_path):
     """`render_keypoints`: the same render (resumed from the full run's records, so no fitting) with
     each frame's detected keypoints and fitted joints drawn over it: only near those, never on the
     side view."""
     from fmocap_jax.pipeline.overlay import KEYPOINT_COLORS
 
-    reference, _ = full_run
+    reference, _ = untrained_run
     out = tmp_path / "out"
     shutil.copytree(reference, out, ignore=shutil.ignore_patterns("render", "meshes", "mocap"))
-    report = run_pipeline(clip.video, out, _options(clip, render="png", render_keypoints=True, resume=True),
-                          regressors=NetworkRegressors(model), model=model)
+    options = pipeline_options(demo_clip, render="png", render_keypoints=True, resume=True)
+    report = run_pipeline(demo_clip.video, out, options, regressors=NetworkRegressors(model), model=model)
     assert report.frames_resumed == NUM_FRAMES and report.problems == []
     i = 5
     plain = cv2.imread(str(reference / "render" / f"{i:06d}.png")).astype(int)
@@ -282,15 +274,15 @@ def test_render_keypoints_marks_the_detections_and_the_fit(model, full_run, clip
         assert tuple(KEYPOINT_COLORS[("body", side)]) in colours
 
 
-def test_folder_input_skips_non_images_and_links_several_people(model, clip, tmp_path):
+def test_folder_input_skips_non_images_and_links_several_people(model, demo_clip, tmp_path):
     images, keypoints = tmp_path / "images", tmp_path / "keypoints"
     images.mkdir()
     keypoints.mkdir()
-    frames = list(open_source(clip.video).frames())[:4]
+    frames = list(open_source(demo_clip.video).frames())[:4]
     for frame in frames:
         cv2.imwrite(str(images / f"img{frame.index}.png"), frame.image)
     (images / "img1_notes.txt").write_text("not an image")
-    people = clip.detections[:4].copy()
+    people = demo_clip.detections[:4].copy()
     write_openpose_frame(keypoints / "img0_keypoints.json", [people[0]])
     write_openpose_frame(keypoints / "img1_keypoints.json", [])  # nobody in this frame
     small = people[2].copy()
@@ -344,8 +336,8 @@ def test_body_camera_for_crop_images_points_identically():
                                atol=1e-9)
 
 
-def test_video_source_streams_frames_with_openpose_names(clip):
-    source = open_source(clip.video)
+def test_video_source_streams_frames_with_openpose_names(demo_clip):
+    source = open_source(demo_clip.video)
     assert source.kind == "video" and source.num_frames == NUM_FRAMES and source.fps == pytest.approx(24.0)
     frames = list(source.frames(start=5))
     assert [f.index for f in frames] == [5, 6, 7] and frames[0].name == "clip_000000000005"
@@ -357,94 +349,74 @@ def test_video_source_streams_frames_with_openpose_names(clip):
 # --------------------------------------------------------------------------------------------------
 
 
-def _one_line_error(capsys, argv, *needles):
-    code = main(argv)
-    err = capsys.readouterr().err.strip().splitlines()
-    errors = [line for line in err if line.startswith("fmocap: error:")]
-    assert code == 2 and len(errors) == 1, err
-    assert "Traceback" not in "\n".join(err)
-    for needle in needles:
-        assert needle in errors[0], errors[0]
-    return errors[0]
-
-
-def test_bad_inputs_exit_2_with_one_line(tmp_path, capsys, clip, embedded_model_path):
+def test_bad_inputs_exit_2_with_one_line(tmp_path, capsys, demo_clip, embedded_model_path):
     out = str(tmp_path / "out")
-    kp = str(clip.keypoints_dir)
-    video = str(clip.video)
-    _one_line_error(capsys, ["run", str(tmp_path / "missing.mp4"), "--keypoints", kp, "--out", out], "missing.mp4")
+    kp = str(demo_clip.keypoints_dir)
+    video = str(demo_clip.video)
+    one_line_error(capsys, ["run", str(tmp_path / "missing.mp4"), "--keypoints", kp, "--out", out], "missing.mp4")
     broken = tmp_path / "broken.mp4"
     broken.write_bytes(b"\x00\x01 not a video" * 100)
-    _one_line_error(capsys, ["run", str(broken), "--keypoints", kp, "--out", out], "broken.mp4")
+    one_line_error(capsys, ["run", str(broken), "--keypoints", kp, "--out", out], "broken.mp4")
     bad_image = tmp_path / "bad.png"
     bad_image.write_bytes(b"\x89PNG truncated")
-    _one_line_error(capsys, ["run", str(bad_image), "--keypoints", kp, "--out", out], "bad.png")
+    one_line_error(capsys, ["run", str(bad_image), "--keypoints", kp, "--out", out], "bad.png")
     empty = tmp_path / "empty"
     empty.mkdir()
-    _one_line_error(capsys, ["run", str(empty), "--keypoints", kp, "--out", out], "empty")
-    _one_line_error(capsys, ["run", video, "--keypoints", str(tmp_path / "nokp"), "--out", out], "nokp")
-    _one_line_error(capsys, ["run", video, "--detector", "openpose", "--out", out], "--keypoints")
-    _one_line_error(capsys, ["run", video, "--detector", "none", "--out", out], "--body-checkpoint")
+    one_line_error(capsys, ["run", str(empty), "--keypoints", kp, "--out", out], "empty")
+    one_line_error(capsys, ["run", video, "--keypoints", str(tmp_path / "nokp"), "--out", out], "nokp")
+    one_line_error(capsys, ["run", video, "--detector", "openpose", "--out", out], "--keypoints")
+    one_line_error(capsys, ["run", video, "--detector", "none", "--out", out], "--body-checkpoint")
     garbage = tmp_path / "body.pt"
     garbage.write_bytes(b"garbage")
-    _one_line_error(capsys, ["run", video, "--keypoints", kp, "--body-checkpoint", str(garbage), "--out", out,
-                             "--smplx-model", str(embedded_model_path)], "body.pt")
+    one_line_error(capsys, ["run", video, "--keypoints", kp, "--body-checkpoint", str(garbage), "--out", out,
+                            "--smplx-model", str(embedded_model_path)], "body.pt")
     bad_model = tmp_path / "model.npz"
     bad_model.write_bytes(b"PK\x03\x04 not a zip")
-    _one_line_error(capsys, ["run", video, "--keypoints", kp, "--smplx-model", str(bad_model), "--out", out], "model.npz")
-    _one_line_error(capsys, ["run", video, "--keypoints", kp, "--export", "fbx", "--out", out], "fbx")
+    one_line_error(capsys, ["run", video, "--keypoints", kp, "--smplx-model", str(bad_model), "--out", out], "model.npz")
+    one_line_error(capsys, ["run", video, "--keypoints", kp, "--export", "fbx", "--out", out], "fbx")
 
 
-def test_without_mediapipe_the_default_detector_is_a_one_line_error_naming_the_options(tmp_path, capsys, clip,
+def test_without_mediapipe_the_default_detector_is_a_one_line_error_naming_the_options(tmp_path, capsys, demo_clip,
                                                                                         monkeypatch):
     monkeypatch.setitem(sys.modules, "mediapipe", None)  # makes `import mediapipe` fail
-    _one_line_error(capsys, ["run", str(clip.video), "--detector", "mediapipe", "--out", str(tmp_path / "o")],
-                    "mediapipe")
-    err = _one_line_error(capsys, ["run", str(clip.video), "--out", str(tmp_path / "o2")], "--keypoints")
+    one_line_error(capsys, ["run", str(demo_clip.video), "--detector", "mediapipe", "--out", str(tmp_path / "o")],
+                   "mediapipe")
+    err = one_line_error(capsys, ["run", str(demo_clip.video), "--out", str(tmp_path / "o2")], "--keypoints")
     assert "MediaPipe" in err and "--detector none" in err
     assert not (tmp_path / "o2" / "frames").exists()
 
 
-def test_a_corrupt_keypoint_file_skips_its_frame_only(model, clip, tmp_path):
+def test_a_corrupt_keypoint_file_skips_its_frame_only(model, demo_clip, tmp_path):
     kp = tmp_path / "kp"
-    shutil.copytree(clip.keypoints_dir, kp)
+    shutil.copytree(demo_clip.keypoints_dir, kp)
     victim = sorted(kp.iterdir())[3]
     victim.write_text("{ not json")
     out = tmp_path / "out"
     with pytest.warns(UserWarning, match=victim.name):
-        run_pipeline(clip.video, out, _options(clip, keypoints=kp), regressors=NetworkRegressors(model), model=model)
+        run_pipeline(demo_clip.video, out, pipeline_options(demo_clip, keypoints=kp), regressors=NetworkRegressors(model),
+                     model=model)
     frames = json.loads((out / "summary.json").read_text())["frames"]
     assert victim.name in frames[3]["problem"] and frames[3]["people"] == []
     assert all(len(f["people"]) == 1 for i, f in enumerate(frames) if i != 3)
     assert read_track(out / "tracks" / "track_000.npz")["frame_index"].tolist() == [0, 1, 2, 4, 5, 6, 7]
 
 
-@pytest.fixture(scope="module")
-def network_files(tmp_path_factory):
-    """Freshly initialised hand and body networks saved in our `.npz` format (the same compute as
-    FrankMocap's trained ones)."""
-    from fmocap_jax.regressors.frankmocap import init_body_regressor, init_hand_regressor, save_regressor
-
-    folder = tmp_path_factory.mktemp("nets")
-    key_hand, key_body = jax.random.split(jax.random.PRNGKey(0))
-    save_regressor(folder / "hand.npz", init_hand_regressor(key_hand))
-    save_regressor(folder / "body.npz", init_body_regressor(key_body))
-    return folder / "body.npz", folder / "hand.npz"
-
-
 @pytest.mark.parametrize("detector", ["openpose", "none"])
-def test_copy_paste_with_networks(tmp_path, capsys, clip, network_files, embedded_model_path, detector):
+def test_copy_paste_with_networks(request, tmp_path, capsys, demo_clip, network_files, embedded_model_path, detector):
     """Both networks run (copy-and-paste, no fit). With OpenPose keypoints the hand boxes are the
     keypoints' and the reprojection error is recorded; with `--detector none` (the whole image is
     the body box) the hand boxes come from the body module's hand joints (the paper's online mode,
-    `--fast-hand-boxes`) and there is no reprojection error."""
-    body, hand = network_files
-    out = tmp_path / "out"
-    argv = ["run", str(clip.video), "--out", str(out), "--mode", "copy-paste", "--detector", detector,
-            "--body-checkpoint", str(body), "--hand-checkpoint", str(hand),
-            "--smplx-model", str(embedded_model_path), "--quiet", "--chunk", "4"]
-    argv += ["--keypoints", str(clip.keypoints_dir)] if detector == "openpose" else ["--fast-hand-boxes"]
-    assert main(argv) == 0, capsys.readouterr().err
+    `--fast-hand-boxes`) and there is no reprojection error. The OpenPose run is conftest's
+    `network_run` (the same command, with `--export pkl`)."""
+    if detector == "openpose":
+        out, _ = request.getfixturevalue("network_run")
+    else:
+        body, hand = network_files
+        out = tmp_path / "out"
+        argv = ["run", str(demo_clip.video), "--out", str(out), "--mode", "copy-paste", "--detector", "none",
+                "--body-checkpoint", str(body), "--hand-checkpoint", str(hand),
+                "--smplx-model", str(embedded_model_path), "--quiet", "--chunk", "4", "--fast-hand-boxes"]
+        assert main(argv) == 0, capsys.readouterr().err
     summary = json.loads((out / "summary.json").read_text())
     assert summary["mode"] == "copy-paste" and summary["notes"] == []
     for frame in summary["frames"]:
@@ -473,19 +445,19 @@ def test_copy_paste_with_networks(tmp_path, capsys, clip, network_files, embedde
 
 
 @pytest.fixture(scope="module")
-def sized_folder(clip, tmp_path_factory):
-    """Three of the clip's frames at three sizes and aspect ratios (240 x 320, 480 x 640, 360 x 160),
+def sized_folder(demo_clip, tmp_path_factory):
+    """Three of the demo clip's frames at three sizes and aspect ratios (240 x 320, 480 x 640, 360 x 160),
     with their keypoints scaled alike."""
     root = tmp_path_factory.mktemp("sized")
     images, keypoints = root / "images", root / "keypoints"
     images.mkdir()
     keypoints.mkdir()
-    frames = list(open_source(clip.video).frames())
+    frames = list(open_source(demo_clip.video).frames())
     sizes = {}
     for name, i, (sx, sy) in (("a", 0, (1.0, 1.0)), ("b", 1, (2.0, 2.0)), ("c", 2, (0.5, 1.5))):
         image = cv2.resize(frames[i].image, (int(320 * sx), int(240 * sy)))
         cv2.imwrite(str(images / f"{name}.png"), image)
-        people = clip.detections[i].copy()
+        people = demo_clip.detections[i].copy()
         people[:, 0] *= sx
         people[:, 1] *= sy
         write_openpose_frame(keypoints / f"{name}_keypoints.json", [people])
@@ -494,13 +466,16 @@ def sized_folder(clip, tmp_path_factory):
 
 
 def test_images_of_different_sizes_render_each_at_its_own_size(model, sized_folder, tmp_path, capsys):
-    """PNGs at each frame's size; an MP4 at the first's, the others letterboxed. Off a terminal the
-    stages' start and end lines are printed."""
+    """PNGs at each frame's size; an MP4 at the first's, the others letterboxed (the MP4 run resumes
+    the PNG run's records: nothing is fitted again). Off a terminal the stages' start and end lines
+    are printed."""
     images, keypoints, sizes = sized_folder
     for kind in ("png", "mp4"):
         out = tmp_path / kind
-        report = run_pipeline(images, out, RunOptions(mode="optimize", keypoints=keypoints, chunk=2, render=kind),
-                              regressors=NetworkRegressors(model), model=model)
+        if kind == "mp4":
+            shutil.copytree(tmp_path / "png", out, ignore=shutil.ignore_patterns("render", "tracks", "summary.json"))
+        options = RunOptions(mode="optimize", keypoints=keypoints, chunk=2, render=kind, resume=kind == "mp4")
+        report = run_pipeline(images, out, options, regressors=NetworkRegressors(model), model=model)
         render = json.loads((out / "summary.json").read_text())["render"]
         assert report.problems == [] and render["problem"] is None and render["frames"] == 3
         if kind == "png":
@@ -547,13 +522,14 @@ def test_a_failed_render_keeps_every_other_output_and_exits_3(model, sized_folde
     assert not [p for p in out.iterdir() if p.suffix == ".mp4" or p.name.endswith(".tmp.mp4")]
 
 
-def test_ctrl_c_during_the_render_exits_130_and_resume_finishes(clip, network_files, embedded_model_path, tmp_path):
+def test_ctrl_c_during_the_render_exits_130_and_resume_finishes(demo_clip, network_files, embedded_model_path,
+                                                                tmp_path):
     """A real SIGINT to `fmocap run` once stderr shows the render started (its first frame compiles
     the mesh program for seconds): exit 130, one line, no traceback; the frames' records, tracks and
     summary stay (the summary says the render was interrupted); `--resume` finishes the render."""
     body, _ = network_files
     out = tmp_path / "out"
-    argv = [sys.executable, "-m", "fmocap_jax.cli", "run", str(clip.video), "--out", str(out), "--detector", "none",
+    argv = [sys.executable, "-m", "fmocap_jax.cli", "run", str(demo_clip.video), "--out", str(out), "--detector", "none",
             "--body-checkpoint", str(body), "--smplx-model", str(embedded_model_path), "--render", "png"]
     proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     watchdog = threading.Timer(600, proc.kill)
@@ -583,7 +559,7 @@ def test_ctrl_c_during_the_render_exits_130_and_resume_finishes(clip, network_fi
     # The same options resumed (here in-process: nothing is left to regress, so no network compiles)
     options = RunOptions(mode="copy-paste", detector="none", body_checkpoint=body, smplx_model=embedded_model_path,
                          render="png", resume=True, progress=False)
-    report = run_pipeline(clip.video, out, options)
+    report = run_pipeline(demo_clip.video, out, options)
     assert report.frames_resumed == NUM_FRAMES and report.problems == []
     assert len(list((out / "render").glob("*.png"))) == NUM_FRAMES
     assert json.loads((out / "summary.json").read_text())["render"]["problem"] is None
@@ -621,8 +597,8 @@ def _cut_mp4(path, images, keep: int, fps: float = 24.0) -> None:
     path.write_bytes(moved[:offset + moov_size + sum(sizes[:keep])])
 
 
-def test_a_truncated_video_is_reported_in_one_line_and_in_the_summary(clip, tmp_path, capsys, embedded_model_path):
-    frames = [f.image for f in open_source(clip.video).frames()]
+def test_a_truncated_video_is_reported_in_one_line_and_in_the_summary(demo_clip, tmp_path, capsys, embedded_model_path):
+    frames = [f.image for f in open_source(demo_clip.video).frames()]
     video = tmp_path / "cut.mp4"
     _cut_mp4(video, [frames[i % NUM_FRAMES] for i in range(12)], keep=7)
     source = open_source(video)
@@ -630,7 +606,7 @@ def test_a_truncated_video_is_reported_in_one_line_and_in_the_summary(clip, tmp_
     keypoints = tmp_path / "keypoints"
     keypoints.mkdir()
     for i in range(12):
-        write_openpose_frame(keypoints / f"cut_{i:012d}_keypoints.json", [clip.detections[i % NUM_FRAMES]])
+        write_openpose_frame(keypoints / f"cut_{i:012d}_keypoints.json", [demo_clip.detections[i % NUM_FRAMES]])
     out = tmp_path / "out"
     code = main(["run", str(video), "--keypoints", str(keypoints), "--out", str(out), "--chunk", "2", "--quiet",
                  "--smplx-model", str(embedded_model_path)])
@@ -644,16 +620,16 @@ def test_a_truncated_video_is_reported_in_one_line_and_in_the_summary(clip, tmp_
     assert summary["num_frames"] == 7 and any("ended early" in note for note in summary["notes"])
 
 
-def test_checkpoint_errors_name_the_checkpoint_before_its_mean_file(tmp_path, capsys, clip, embedded_model_path):
-    base = ["run", str(clip.video), "--keypoints", str(clip.keypoints_dir), "--out", str(tmp_path / "out"),
+def test_checkpoint_errors_name_the_checkpoint_before_its_mean_file(tmp_path, capsys, demo_clip, embedded_model_path):
+    base = ["run", str(demo_clip.video), "--keypoints", str(demo_clip.keypoints_dir), "--out", str(tmp_path / "out"),
             "--smplx-model", str(embedded_model_path)]
-    line = _one_line_error(capsys, base + ["--hand-checkpoint", str(tmp_path / "missing.pth"),
-                                           "--hand-mean", str(tmp_path / "missing.pkl")], "missing.pth", "no such")
+    line = one_line_error(capsys, base + ["--hand-checkpoint", str(tmp_path / "missing.pth"),
+                                          "--hand-mean", str(tmp_path / "missing.pkl")], "missing.pth", "no such")
     assert "missing.pkl" not in line
     junk = tmp_path / "junk.pth"
     junk.write_bytes(b"\x13" + np.random.default_rng(0).bytes(4095))  # neither a zip nor a pickle
-    line = _one_line_error(capsys, base + ["--hand-checkpoint", str(junk)], "junk.pth", "unknown format")
+    line = one_line_error(capsys, base + ["--hand-checkpoint", str(junk)], "junk.pth", "unknown format")
     assert "mean_mano" not in line
-    line = _one_line_error(capsys, base + ["--body-checkpoint", str(tmp_path / "missing.pt"),
-                                           "--hand-checkpoint", str(tmp_path / "missing.pth")], "missing.pt")
+    line = one_line_error(capsys, base + ["--body-checkpoint", str(tmp_path / "missing.pt"),
+                                          "--hand-checkpoint", str(tmp_path / "missing.pth")], "missing.pt")
     assert "missing.pth" not in line

@@ -1,11 +1,12 @@
 """`fmocap view DIR`: a finished run's page, checked in headless Chromium, and its pure helpers.
 
-The module's run: the demo clip (8 frames, the embedded synthetic model) through `fmocap run`'s
-pipeline with the simulated modules, copy-and-paste, `--render png` (as `fmocap demo` builds its
-runs). The browser test starts `python -m fmocap_jax.cli view` on a port that is taken, screenshots
-the page and checks what a person would: the page is not blank, the frame's image is in the panel
-and is the overlay (not the plain frame), the 3D view holds a mesh in track 0's colour. Its
-screenshot is kept in `test-artifacts/` (git-ignored) and in the test's tmp_path.
+The module's run: conftest's `untrained_run`, the shared demo clip (8 frames of 240 x 320, the
+embedded synthetic model) through `fmocap run` as a user without weights runs it (untrained modules
+fitted to the clip's OpenPose keypoints, `--render png`), which `test_pipeline_run.py` reads too.
+The browser test starts `python -m fmocap_jax.cli view` on a port that is taken, screenshots the
+page and checks what a person would: the page is not blank, the frame's image is in the panel and
+is the overlay (not the plain frame), the 3D view holds a mesh in track 0's colour. Its screenshot
+is kept in `test-artifacts/` (git-ignored) and in the test's tmp_path.
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ import numpy as np
 import pytest
 
 from browser import hue_pixels
+from helpers import DEMO_CLIP_FRAMES, DEMO_CLIP_SIZE
 from fmocap_jax.cli import main as cli_main
 from fmocap_jax.viewer.run_folder import (FLEXION_JOINTS, flexion_degrees, modules_markdown, open_run_folder,
                                           status_line, track_series)
@@ -33,26 +35,13 @@ from fmocap_jax.viewer.scene import track_colour
 
 REPO = Path(__file__).resolve().parents[1]
 ARTIFACTS = REPO / "test-artifacts"
-NUM_FRAMES = 8
+NUM_FRAMES = DEMO_CLIP_FRAMES
 
 
 @pytest.fixture(scope="module")
-def demo_run(tmp_path_factory):
-    """(run folder, the clip's video): the demo clip run as `fmocap demo` runs it, rendered to PNGs."""
-    from fmocap_jax.body.body_model import load_smplx
-    from fmocap_jax.pipeline.demo_clip import write_demo_clip
-    from fmocap_jax.pipeline.run import RunOptions, run_pipeline
-    from fmocap_jax.pipeline.simulated import SimulatedRegressors
-
-    out = tmp_path_factory.mktemp("view")
-    model = load_smplx(None)
-    clip = write_demo_clip(out / "clip", model, num_frames=NUM_FRAMES)
-    simulated = SimulatedRegressors(clip.truth.params, clip.truth.camera, clip.truth.crop)
-    options = RunOptions(mode="copy-paste", detector="openpose", keypoints=clip.keypoints_dir, render="png",
-                         progress=False)
-    with pytest.warns(UserWarning):  # the simulated modules' errors: poor_fit warnings
-        run_pipeline(clip.video, out / "run", options, regressors=simulated, model=model)
-    return out / "run", clip.video
+def demo_run(untrained_run, demo_clip):
+    """(run folder, the clip's video), read-only: conftest's `untrained_run`, rendered to PNGs."""
+    return untrained_run[0], demo_clip.video
 
 
 def _plain_frame(video: Path, index: int = 0) -> np.ndarray:
@@ -307,7 +296,7 @@ def test_timeline_data_of_the_demo_run(demo_run):
     run = open_run_folder(demo_run[0])
     assert run.num_frames == NUM_FRAMES and run.track_ids == [0]
     assert run.fps == pytest.approx(24.0)  # the demo clip's rate
-    assert run.image_size == (480, 640)
+    assert run.image_size == DEMO_CLIP_SIZE
     assert all(p is not None for p in run.render_pngs)
     assert [run.people_at(f) for f in range(NUM_FRAMES)] == [[(0, f)] for f in range(NUM_FRAMES)]
     series = track_series(run.tracks[0])
@@ -317,8 +306,8 @@ def test_timeline_data_of_the_demo_run(demo_run):
     assert all(a.shape == (NUM_FRAMES,) and np.isfinite(a).all() and (a >= 0).all() and (a <= 180).all()
                for a in series.angles.values())
     text = modules_markdown(run.summary, 0)
-    assert f"({NUM_FRAMES} frames)" in text and f"`copy_and_paste`: {NUM_FRAMES}" in text
-    assert "body simulated" in text
+    assert f"({NUM_FRAMES} frames)" in text and f"`optimization`: {NUM_FRAMES}" in text
+    assert "body mean_pose" in text
     assert status_line(3, 8, 1) == "frame 3 / 8, 1 person"
     assert status_line(0, 8, 2) == "frame 0 / 8, 2 people"
 
