@@ -60,6 +60,8 @@ def main(argv=None) -> int:
     if args.seconds <= 0 or args.fps <= 0 or args.rounds < 1:
         print("bench_capture.py: --seconds, --fps and --rounds must be positive", file=sys.stderr)
         return 2
+    import fmocap_jax.pipeline.progress  # noqa: F401  (the reader thread's first import, seconds: not timed)
+
     frames = max(2, round(args.seconds * args.fps))
     length = (frames - 1) / args.fps  # the last frame's due time
     with tempfile.TemporaryDirectory(prefix="bench_capture_") as tmp:
