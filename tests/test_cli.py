@@ -1,4 +1,8 @@
-"""The `fmocap` command line: subcommands, outputs, and one-line errors with exit code 2."""
+"""The `fmocap` command line: subcommands, outputs, and one-line errors with exit code 2.
+
+The commands run in-process (`cli.main(argv)`, stdout and stderr captured); one test runs the
+installed `fmocap` console script in a fresh process.
+"""
 
 from __future__ import annotations
 
@@ -17,12 +21,6 @@ from fmocap_jax import load_smplx
 from fmocap_jax.cli import main
 
 
-def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess:
-    """`fmocap ARGS` in a fresh interpreter, as a user would run it."""
-    return subprocess.run([sys.executable, "-m", "fmocap_jax.cli", *args], capture_output=True, text=True,
-                          cwd=cwd, env={**os.environ, "PYTHONWARNINGS": "ignore"})
-
-
 def test_help_lists_the_subcommands():
     entry_point = Path(sys.executable).with_name("fmocap")  # the console script pip installed
     result = subprocess.run([str(entry_point), "--help"], capture_output=True, text=True)
@@ -30,17 +28,18 @@ def test_help_lists_the_subcommands():
     assert all(name in result.stdout for name in ("make-model", "demo", "run", "convert-checkpoint"))
 
 
-def test_demo_end_to_end_accuracy_and_outputs(tmp_path, embedded_model_path):
+def test_demo_end_to_end_accuracy_and_outputs(tmp_path, embedded_model_path, capsys):
     """`fmocap demo` on a short clip: every run's outputs exist and the accuracy is within bounds.
 
     Bounds (measured 16 frames: untrained body ~80 mm / 2D ~8 px; copy-paste 2D ~30 px; optimise body
     ~50 mm, hands ~10 mm, 2D ~1.6 px) with room for noise; the optimisation must beat copy-and-paste.
     """
     out = tmp_path / "demo"
-    result = run_cli("demo", "--out", str(out), "--frames", "16", "--smplx-model", str(embedded_model_path),
-                     "--no-real-photo")
-    assert result.returncode == 0, result.stderr[-2000:]
-    assert "body mm" in result.stdout and "optimize_untrained" in result.stdout
+    code = main(["demo", "--out", str(out), "--frames", "16", "--smplx-model", str(embedded_model_path),
+                 "--no-real-photo"])
+    printed = capsys.readouterr()
+    assert code == 0, printed.err[-2000:]
+    assert "body mm" in printed.out and "optimize_untrained" in printed.out
     rows = {row["name"]: row for row in json.loads((out / "accuracy.json").read_text())}
     assert set(rows) == {"optimize_untrained", "copy_paste", "optimize"}
     fit, paste, untrained = rows["optimize"], rows["copy_paste"], rows["optimize_untrained"]
@@ -73,7 +72,7 @@ def test_make_model_writes_a_loadable_model(tmp_path, embedded_model_path):
 
 
 @pytest.mark.parametrize("kind", ["missing", "corrupt", "hostile"])
-def test_bad_model_file_is_one_line_and_exit_2(tmp_path, kind):
+def test_bad_model_file_is_one_line_and_exit_2(tmp_path, capsys, kind):
     path = tmp_path / ("model.pkl" if kind == "hostile" else "model.npz")
     marker = tmp_path / "marker"
     if kind == "corrupt":
@@ -84,19 +83,21 @@ def test_bad_model_file_is_one_line_and_exit_2(tmp_path, kind):
                 return (os.system, (f"touch {marker}",))
 
         path.write_bytes(pickle.dumps({"v_template": Payload()}, protocol=2))
-    result = run_cli("demo", "--out", str(tmp_path / "out"), "--smplx-model", str(path))
-    assert result.returncode == 2
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1 and str(path.name) in lines[0] and "Traceback" not in result.stderr
+    code = main(["demo", "--out", str(tmp_path / "out"), "--smplx-model", str(path)])
+    err = capsys.readouterr().err
+    assert code == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and str(path.name) in lines[0] and "Traceback" not in err
     assert not marker.exists()
 
 
-def test_unwritable_output_is_one_line_and_exit_2(tmp_path, embedded_model_path):
+def test_unwritable_output_is_one_line_and_exit_2(tmp_path, capsys, embedded_model_path):
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
-    result = run_cli("demo", "--out", str(blocker / "sub"), "--smplx-model", str(embedded_model_path))
-    assert result.returncode == 2
-    assert len(result.stderr.strip().splitlines()) == 1 and "Traceback" not in result.stderr
+    code = main(["demo", "--out", str(blocker / "sub"), "--smplx-model", str(embedded_model_path)])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
 
 
 # --------------------------------------------------------------------------------------------------
