@@ -8,7 +8,7 @@ STAMP := $(VENV)/.installed-stamp
 # install `cv2`); its other dependencies are the `detect` extra (see pyproject.toml).
 MEDIAPIPE := mediapipe==0.10.14
 
-.PHONY: demo test bench clean chromium notebooks
+.PHONY: demo test durations bench clean chromium notebooks
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -21,11 +21,18 @@ demo: $(STAMP)
 	$(VENV)/bin/fmocap demo --out demo_output
 
 # The suite on TEST_JOBS processes (most of its time is compiling, one core each), a file per process
-# so that a file's shared fixtures (a pipeline run, a training run) are made once.
+# so that a file's shared fixtures (a pipeline run, a training run) are made once; the longest files
+# first (tests/durations.json). It ends with the 10 slowest tests and its wall time.
 TEST_JOBS ?= 2
+PYTEST := $(VENV)/bin/python -m pytest -n $(TEST_JOBS) --dist loadfile --durations=10
 
 test: $(STAMP) chromium
-	$(VENV)/bin/python -m pytest -n $(TEST_JOBS) --dist loadfile
+	@start=$$(date +%s); status=0; $(PYTEST) $(PYTEST_ARGS) || status=$$?; \
+	echo "make test: $$(( $$(date +%s) - start )) s wall"; exit $$status
+
+# The whole suite, storing each file's measured seconds in tests/durations.json (commit it).
+durations: $(STAMP) chromium
+	$(MAKE) test PYTEST_ARGS=--store-durations
 
 # Headless Chromium (Debian's package) for the browser tests of `fmocap live` and `fmocap view`;
 # installed where apt can (root), else those tests skip and say why.

@@ -6,12 +6,14 @@ and implicit rank promotion is an error, so broadcasting bugs fail loudly.
 
 import atexit
 import contextlib
+import json
 import os
 import shutil
 import subprocess
 import sys
 import tempfile
 import zipfile
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -157,19 +159,40 @@ def ultralytics_photos(tmp_path_factory) -> dict[str, np.ndarray]:
                                    cv2.IMREAD_COLOR) for name in ("zidane", "bus")}
 
 
-SLOWEST_FILES = ("test_notebooks.py", "test_notebooks_second.py", "test_live.py", "test_hand_training.py",
-                 "test_integration_optimize.py", "test_pipeline_run.py",
-                 "test_cli.py", "test_integration_exemplar.py", "test_integration_geometry.py", "test_body_training.py",
-                 "test_smoothing.py", "test_training_runs.py", "test_real_photos_pipeline.py", "test_view.py")
-"""The files with the most compiling (a fresh clone's `--durations`), longest first."""
+DURATIONS = Path(__file__).with_name("durations.json")
+"""Seconds per test file (setup, call and teardown summed) as a whole `make test` measured them:
+`make durations` rewrites it (`pytest --store-durations` updates the files it ran)."""
+
+
+def pytest_addoption(parser):
+    parser.addoption("--store-durations", action="store_true",
+                     help=f"write each test file's measured seconds to {DURATIONS.name} (the suite's schedule)")
 
 
 def pytest_collection_modifyitems(session, config, items):
-    """The slowest files first, each file's tests kept together and in order: `make test` hands files
-    to its 2 processes as they free up (`--dist loadfile`), so a long file started last would keep one
-    process busy while the other idles (longest-first scheduling)."""
-    rank = {name: i for i, name in enumerate(SLOWEST_FILES)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
+    """The longest files first (measured: `DURATIONS`; a file not measured yet counts as the longest),
+    each file's tests kept together and in order: `make test` hands whole files to its processes as
+    they free up (`--dist loadfile`), so a long file started last would keep one process busy while
+    the others idle (longest-first scheduling)."""
+    seconds = json.loads(DURATIONS.read_text()) if DURATIONS.is_file() else {}
+    items.sort(key=lambda item: -seconds.get(item.path.name, float("inf")))
+
+
+_measured: dict[str, float] = {}
+
+
+def pytest_runtest_logreport(report):
+    """Sum each file's seconds (on the controller under xdist, which receives every worker's reports)."""
+    name = report.nodeid.split("::", 1)[0].rsplit("/", 1)[-1]
+    _measured[name] = _measured.get(name, 0.0) + report.duration
+
+
+def pytest_sessionfinish(session, exitstatus):
+    config = session.config
+    if config.getoption("--store-durations") and not hasattr(config, "workerinput") and _measured:
+        stored = json.loads(DURATIONS.read_text()) if DURATIONS.is_file() else {}
+        stored.update({k: round(v, 1) for k, v in _measured.items()})  # files not run keep their figure
+        DURATIONS.write_text(json.dumps(dict(sorted(stored.items())), indent=1) + "\n")
 
 
 def _restore_sigint(where: str) -> None:
