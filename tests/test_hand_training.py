@@ -1,5 +1,9 @@
 """The training run: an interrupted and resumed run equals an uninterrupted one; 2 devices equal 1;
-checkpoints refuse the wrong run; the optimiser leaves BN statistics and buffers to the step."""
+checkpoints refuse the wrong run; the optimiser leaves BN statistics and buffers to the step.
+
+The runs train a trunk of one bottleneck per stage (`resnet_layers=(1, 1, 1, 1)`, `--resnet-layers 1,1,1,1`):
+they test the machinery around the network, which is the same for every depth; ResNet-50 itself is
+checked against torch in test_resnet.py and test_regressors.py."""
 
 from __future__ import annotations
 
@@ -47,7 +51,7 @@ class TinyHands:
 
 CONFIG = HandTrainConfig(name="test", datasets=(("a", 1.0), ("b", 2.0)), augmentation="full", image_size=32,
                          batch_size=4, steps=4, log_every=1, eval_every=100, checkpoint_every=100,
-                         clip_norm=10.0)
+                         clip_norm=10.0, resnet_layers=(1, 1, 1, 1))
 
 
 @pytest.fixture(scope="module")
@@ -134,7 +138,8 @@ _TWO_DEVICES = textwrap.dedent("""
         out = io.StringIO()
         with contextlib.redirect_stdout(out):
             code = train_hand.main(["--preset", "smoke", "--steps", "2", "--devices", str(n), "--json",
-                                    "--no-progress", "--model", {model!r}, "--out", {tmp!r} + f"/d{{n}}"])
+                                    "--resnet-layers", "1,1,1,1", "--no-progress", "--model", {model!r},
+                                    "--out", {tmp!r} + f"/d{{n}}"])
         assert code == 0, code
         lines[n] = json.loads(out.getvalue().strip().splitlines()[-1])  # the contract: JSON on the last line
     # a real Ctrl-C: SIGINT arrives during the first step; the run saves at step 1 and exits 130, the
@@ -151,7 +156,7 @@ _TWO_DEVICES = textwrap.dedent("""
         return first
     runner.make_train_step = interrupting
     argv = ["--preset", "smoke", "--steps", "2", "--devices", "1", "--json", "--no-progress",
-            "--model", {model!r}, "--out", {tmp!r} + "/d1i"]
+            "--resnet-layers", "1,1,1,1", "--model", {model!r}, "--out", {tmp!r} + "/d1i"]
     with contextlib.redirect_stdout(io.StringIO()):
         first_code = train_hand.main(argv)
         second_code = train_hand.main(argv)
@@ -164,7 +169,9 @@ _TWO_DEVICES = textwrap.dedent("""
     excess = [float(max(np.max(np.abs(a[k] - b[k])) - 2 * lr * steps, 0.0) / (np.max(np.abs(a[k])) + 1e-12))
               for k in a.files if k != "__metadata__" and a[k].size]
     logs = [[json.loads(line) for line in open({tmp!r} + f"/d{{n}}/train_log.jsonl")] for n in (1, 2)]
-    print(json.dumps({{"runs": lines, "max_excess": max(excess), "codes": [first_code, second_code],
+    saved = np.load({tmp!r} + "/d1/hand_regressor.npz").files
+    blocks = sorted({{".".join(k.split(".")[1:3]) for k in saved if k.startswith("resnet.layer")}})
+    print(json.dumps({{"runs": lines, "max_excess": max(excess), "codes": [first_code, second_code], "blocks": blocks,
                        "resumed_equal": resumed_equal,
                        "losses": [[r["loss"] for r in log] for log in logs],
                        "grad_norms": [[r["grad_norm"] for r in log] for log in logs]}}))
@@ -172,7 +179,7 @@ _TWO_DEVICES = textwrap.dedent("""
 
 
 def test_smoke_cli_two_devices_equal_one(embedded_model_path, tmp_path):
-    """`train_hand.py --preset smoke --json --devices N`: the last line is the JSON contract; the
+    """`train_hand.py --preset smoke --resnet-layers 1,1,1,1 --json --devices N`: the last line is the JSON contract; the
     data-parallel run on 2 (CPU) devices gives the 1-device result; a run stopped by SIGINT resumes to
     the uninterrupted parameters."""
     code = _TWO_DEVICES.format(experiments=str(ROOT / "experiments"), model=str(embedded_model_path),
@@ -198,3 +205,4 @@ def test_smoke_cli_two_devices_equal_one(embedded_model_path, tmp_path):
     # interrupted by SIGINT after step 1 (exit 130, checkpoint saved), resumed: the uninterrupted result
     assert result["codes"] == [130, 0]
     assert result["resumed_equal"]
+    assert result["blocks"] == ["layer1.0", "layer2.0", "layer3.0", "layer4.0"]  # --resnet-layers 1,1,1,1
