@@ -198,8 +198,16 @@ def test_max_people(found, ultralytics_photos):
 
 def test_video_mode_follows_shifting_people_steadily(ultralytics_photos, found):
     """bus.jpg shifted 3 px to the right per frame, 10 frames: the same people in every frame, each
-    person's keypoints moving with the image, the body box's width steady, and each keeping its
-    `follows` id (the run's warm start of a fit from its previous frame relies on it)."""
+    person's keypoints moving with the image, the body box on that person (IoU >= 0.6 with the still
+    image's box, shifted) with a steady height, and each keeping its `follows` id (the run's warm
+    start of a fit from its previous frame relies on it).
+
+    The box is the extent of the confident landmarks, so its width follows whichever foot or hand is
+    outermost and confident: measured here, the front man's width changes by up to 22% from one frame
+    to the next after a JPEG re-encode of the photo (up to 21% between still images), and by 14% on
+    another processor; the width is no measure of steadiness. Head to feet stays confident, so the
+    height changes by at most 2.1% a frame (6 variants: the photo, JPEG 95 and 85, 0.5 and 1 px
+    sub-pixel shifts, a blur); the IoU with the shifted still box was at least 0.72 over them."""
     image = ultralytics_photos["bus"]
     # the man cut by the right edge is split across both edges by the roll: the two in front
     reference = [p for p in found["bus"][1] if p.body_box[0] + p.body_box[2] < image.shape[1] - 1]
@@ -209,16 +217,17 @@ def test_video_mode_follows_shifting_people_steadily(ultralytics_photos, found):
     assert all(len(people) >= len(reference) for people in frames), [len(p) for p in frames]
     assert all(p.follows is None for p in reference)  # still images: nobody is followed
     for start in reference:
-        widths, ids = [], []
+        heights, ids = [], []
         for i, people in enumerate(frames):
             person = min(people, key=lambda p: np.linalg.norm(p.keypoints[0, :2] - start.keypoints[0, :2] - [3 * i, 0]))
             both = (person.keypoints[:33, 2] > 0) & (start.keypoints[:33, 2] > 0)
             shift = np.median(person.keypoints[:33][both, :2] - start.keypoints[:33][both, :2], axis=0)
             np.testing.assert_allclose(shift, [3 * i, 0], atol=4.0)
-            widths.append(person.body_box[2])
+            assert _iou(person.body_box, start.body_box + [3 * i, 0, 0, 0]) >= 0.6, (i, person.body_box, start.body_box)
+            heights.append(person.body_box[3])
             ids.append(person.follows)
         assert ids[0] is not None and ids == [ids[0]] * len(ids), ids
-        assert np.all(np.abs(np.diff(widths)) / np.asarray(widths)[:-1] <= 0.12), widths
+        assert np.all(np.abs(np.diff(heights)) / np.asarray(heights)[:-1] <= 0.06), heights
 
 
 def test_no_phantoms_in_a_letterboxed_portrait(detector, astronaut):
