@@ -48,8 +48,11 @@ def refresh(path: Path) -> tuple[int, float]:
         try:
             client.execute()
         except CellExecutionError as err:
-            first = str(err).strip().splitlines()[-1] if str(err).strip() else "a cell failed"
-            raise SystemExit(f"notebooks/refresh.py: {path.name}: {first} (left unchanged)") from None
+            lines = str(err).strip().splitlines()
+            where = [line for line in lines if line.lstrip().startswith("---->")]  # the failing line
+            first = lines[-1] if lines else "a cell failed"
+            at = f" at `{where[-1].split('---->', 1)[1].strip()}`" if where else ""
+            raise SystemExit(f"notebooks/refresh.py: {path.name}: {first}{at} (left unchanged)") from None
     _clean(notebook)
     text = nbformat.writes(notebook) + "\n"
     size = len(text.encode())
