@@ -118,7 +118,7 @@ class SmplxParams(NamedTuple):
     @classmethod
     def zeros(cls, model: SmplxModel, dtype=jnp.float32) -> "SmplxParams":
         """All-zero parameters sized for `model` (the mean hand pose unless `flat_hand_mean`)."""
-        z = lambda *shape: jnp.zeros(shape, dtype)  # noqa: E731
+        z = lambda *shape: jnp.asarray(np.zeros(shape, dtype), dtype)  # noqa: E731 (no XLA program, unlike jnp.zeros)
         return cls(z(3), z(21, 3), z(3), z(3), z(3), z(15, 3), z(15, 3),
                    z(model.num_betas), z(model.num_expression))
 
@@ -190,8 +190,10 @@ def build_smplx_model(
             f"{max(skeleton.VERTEX_JOINT_IDS)}")
     skin_joints, skin_weights, sparse = _skinning_layout(weights)
 
-    cast = lambda a: jnp.asarray(a, dtype)  # noqa: E731
-    ints = lambda a: jnp.asarray(a, jnp.int32)  # noqa: E731
+    # Cast in numpy, then copy to the device: `jnp.asarray(a, dtype)` of a float64 array would
+    # build and run one XLA conversion program per array shape (same round-to-nearest result).
+    cast = lambda a: jax.device_put(np.asarray(a, dtype))  # noqa: E731
+    ints = lambda a: jax.device_put(np.asarray(a, np.int32))  # noqa: E731
     return SmplxModel(
         v_template=cast(v_template),
         shapedirs=cast(shapedirs),

@@ -80,8 +80,12 @@ __all__ = [
 
 
 def as_weight(x) -> Array:
-    """A traced float leaf of the default float dtype (the converter of every weight field)."""
-    return jnp.asarray(x, dtype=jnp.result_type(float))
+    """A traced float leaf of the default float dtype (the converter of every weight field).
+    A Python or numpy number is cast in numpy and copied to the device (no XLA program)."""
+    dtype = jnp.result_type(float)
+    if isinstance(x, jax.Array):  # tracers included
+        return jnp.asarray(x, dtype=dtype)
+    return jax.device_put(np.asarray(x, dtype=dtype))
 
 
 class FitWeights(eqx.Module):

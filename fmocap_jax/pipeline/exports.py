@@ -112,10 +112,11 @@ def in_batches(fn, model, arrays: dict[str, np.ndarray], rows: np.ndarray | None
     for s in range(0, len(rows), batch):
         chunk = rows[s:s + batch]
         idx = np.concatenate([chunk, np.full(batch - len(chunk), chunk[-1])])
-        params = SmplxParams(*(jnp.asarray(arrays[f][idx]) for f in PARAM_FIELDS))
-        out = _PER_FRAME[fn](model, params, jnp.asarray(arrays["camera"][idx]),
-                             jnp.asarray(arrays["crop_scale"][idx], jnp.float32),
-                             jnp.asarray(arrays["crop_top_left"][idx], jnp.float32))
+        # numpy rows copied with `device_put` (`jnp.asarray` would build one copy program per shape)
+        params = SmplxParams(*(jax.device_put(arrays[f][idx]) for f in PARAM_FIELDS))
+        out = _PER_FRAME[fn](model, params, jax.device_put(arrays["camera"][idx]),
+                             jax.device_put(np.asarray(arrays["crop_scale"][idx], np.float32)),
+                             jax.device_put(np.asarray(arrays["crop_top_left"][idx], np.float32)))
         yield chunk, np.asarray(out)[: len(chunk)]
 
 

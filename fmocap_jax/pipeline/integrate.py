@@ -190,7 +190,7 @@ def _integrate(model, mode, predictions, observations, config, starts, batch_qua
         final, reproj, init_reproj = result.whole_body, result.reproj_px_final, result.reproj_px_init
     else:
         raise ValueError(f"mode must be 'copy-paste' or 'optimize', got {mode!r}")
-    final = jax.tree.map(np.asarray, final)
+    final, reproj, init_reproj = jax.tree.map(np.asarray, (final, reproj, init_reproj))  # numpy rows: no XLA slices
     out = []
     for i in range(n):
         wb = jax.tree.map(lambda x: x[i], final)

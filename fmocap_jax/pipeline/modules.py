@@ -226,7 +226,7 @@ def landmark_body_prediction(model: SmplxModel, detections: Sequence[Detection],
     pose_world = np.zeros((batch_bucket(len(poses), BATCH_QUANTUM), *poses[0].shape), np.float32)  # few shapes
     pose_world[:len(poses)] = np.stack(poses)
     with jax.enable_x64(False):
-        rotmats, points = _landmark_bodies(model, jnp.asarray(pose_world), ids)
+        rotmats, points = _landmark_bodies(model, jax.device_put(pose_world), ids)
     rotmats, points = np.asarray(rotmats)[:len(detections)], np.asarray(points, np.float64)[:len(detections)]
     out = []
     for det, crop, r, xyz in zip(detections, crops, rotmats, points):
