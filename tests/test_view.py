@@ -1,8 +1,8 @@
 """`fmocap view DIR`: a finished run's page, checked in headless Chromium, and its pure helpers.
 
-The module's run: conftest's `untrained_run`, the shared demo clip (8 frames of 240 x 320, the
-embedded synthetic model) through `fmocap run` as a user without weights runs it (untrained modules
-fitted to the clip's OpenPose keypoints, `--render png`), which `test_pipeline_run.py` reads too.
+The module's run: conftest's shared demo clip (8 frames of 240 x 320, the embedded synthetic model)
+through `fmocap run`'s pipeline with the simulated modules, copy-and-paste, `--render png` (as
+`fmocap demo` builds its runs; no fit, so nothing compiles that only a fit needs).
 The browser test starts `python -m fmocap_jax.cli view` on a port that is taken, screenshots the
 page and checks what a person would: the page is not blank, the frame's image is in the panel and
 is the overlay (not the plain frame), the 3D view holds a mesh in track 0's colour. Its screenshot
@@ -39,9 +39,20 @@ NUM_FRAMES = DEMO_CLIP_FRAMES
 
 
 @pytest.fixture(scope="module")
-def demo_run(untrained_run, demo_clip):
-    """(run folder, the clip's video), read-only: conftest's `untrained_run`, rendered to PNGs."""
-    return untrained_run[0], demo_clip.video
+def demo_run(demo_clip, tmp_path_factory):
+    """(run folder, the clip's video): the demo clip run as `fmocap demo` runs it, rendered to PNGs."""
+    from fmocap_jax.body.body_model import load_smplx
+    from fmocap_jax.pipeline.run import RunOptions, run_pipeline
+    from fmocap_jax.pipeline.simulated import SimulatedRegressors
+
+    out = tmp_path_factory.mktemp("view") / "run"
+    truth = demo_clip.truth
+    options = RunOptions(mode="copy-paste", detector="openpose", keypoints=demo_clip.keypoints_dir, render="png",
+                         progress=False)
+    simulated = SimulatedRegressors(truth.params, truth.camera, truth.crop)
+    with pytest.warns(UserWarning):  # the simulated modules' errors: poor_fit warnings
+        run_pipeline(demo_clip.video, out, options, regressors=simulated, model=load_smplx(None))
+    return out, demo_clip.video
 
 
 def _plain_frame(video: Path, index: int = 0) -> np.ndarray:
@@ -306,8 +317,8 @@ def test_timeline_data_of_the_demo_run(demo_run):
     assert all(a.shape == (NUM_FRAMES,) and np.isfinite(a).all() and (a >= 0).all() and (a <= 180).all()
                for a in series.angles.values())
     text = modules_markdown(run.summary, 0)
-    assert f"({NUM_FRAMES} frames)" in text and f"`optimization`: {NUM_FRAMES}" in text
-    assert "body mean_pose" in text
+    assert f"({NUM_FRAMES} frames)" in text and f"`copy_and_paste`: {NUM_FRAMES}" in text
+    assert "body simulated" in text
     assert status_line(3, 8, 1) == "frame 3 / 8, 1 person"
     assert status_line(0, 8, 2) == "frame 0 / 8, 2 people"
 
