@@ -21,7 +21,6 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import optax
 from jaxtyping import Array, Bool, Float
 
 from ..body.body_model import SmplxModel
@@ -100,6 +99,8 @@ def exemplar_fine_tune(
     Returns:
       `ExemplarResult`.
     """
+    import optax  # here: a run that never fine-tunes need not import it (~0.4 s)
+
     trainable, static = eqx.partition(net, _trainable_spec(net))
     optimizer = optax.adam(config.learning_rate)
 

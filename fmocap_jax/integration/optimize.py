@@ -40,8 +40,6 @@ from typing import NamedTuple
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import lineax as lx
-import optimistix as optx
 from jax.flatten_util import ravel_pytree
 from jaxtyping import Array, Bool, Float, Int
 
@@ -324,6 +322,9 @@ def _solve(fn, z0: Array, problem: _Problem, config: FitConfig) -> tuple[Array, 
     stage's, so the trust region and the last accepted point carry over from stage to stage (a
     fresh `least_squares` per stage would restart its trust region and spend a step evaluating its
     start: measured much worse). Gradients then go through the steps (as `adjoint="unrolled"`)."""
+    import lineax as lx  # here: a copy-and-paste run need not import them (~0.3 s)
+    import optimistix as optx
+
     solver = optx.LevenbergMarquardt(rtol=0.0, atol=0.0, linear_solver=lx.Normal(lx.Cholesky()))
     stages = len(config.robust_schedule)
     if stages == 1:

@@ -23,11 +23,18 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.optimize import linear_sum_assignment
 
 from .detection import CONFIDENCE_THRESHOLD, Detection
 
 __all__ = ["DEFAULT_MAX_COST", "DEFAULT_MAX_GAP", "Tracker", "link_tracks"]
+
+
+def linear_sum_assignment(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """`scipy.optimize.linear_sum_assignment` of a (T, D) cost matrix, imported on first use (scipy.optimize
+    takes ~0.7 s to import; a single photo never links tracks)."""
+    from scipy.optimize import linear_sum_assignment as solve
+
+    return solve(cost)
 
 DEFAULT_MAX_GAP = 10
 """Frames a track may go unseen and still continue."""
