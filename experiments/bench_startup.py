@@ -29,17 +29,20 @@ which the batch buckets keep to the first input's and few more.
 
 Goal: the second run at most 25% of the first.
 
-Result (this 2-core machine beside other jobs, load average 10-16: wall times ~4x the CPU times;
-two runs of the bench, copy-and-paste): first run 174.9-175.5 s wall, 41.4-41.9 s CPU; second
-67.6-71.7 s wall, 15.9-16.4 s CPU: 39-41% of the first (CPU 38-39%). **Goal not met.** The cache
-holds 39 entries (0.5 MB) after the first run and the second adds none: nothing compiles again.
-What the second run spends instead (CPU): imports 7.2-7.9 s (`imports_cpu_s`; jax 2.6, MediaPipe 1.9),
-JAX tracing and lowering the 39 programs ~4-5 s (measured in-process through `jax.monitoring`:
-13.7 s trace, 5.3 s lowering, 3.3 s loading, wall, of a 45 s run), MediaPipe's models and
-detection, loading the body model. Tracing is not saved by the persistent cache (its key is the
-lowered program); under 25% would take storing the lowered programs too (`jax.export`).
+Result (this 2-core machine beside other jobs, load average 3-5; copy-and-paste; "before" is this
+bench on the tree before a run's 39 programs became 5 and scipy, optax and optimistix left its
+imports, run back to back with "after"): before, first run 70.2 s wall / 44.7 s CPU, second 27.3 s /
+17.2 s CPU (39% wall, 38% CPU); after, first 50.4 s / 34.3 s CPU, second 10.4 s / 9.7 s CPU (21%
+wall, 28% CPU). An earlier pair (load ~3): before 37.7 -> 14.0 s CPU, after (the programs only)
+30.8 -> 11.5 s CPU, both 37%. **Goal met in wall time in the last pair, not in CPU time.** The
+cache holds 5 entries (0.4 MB) and the second run adds none. What the second run spends (CPU):
+imports 3.6-4.9 s (`imports_cpu_s`; jax ~2.6, MediaPipe ~1.2 with matplotlib ~0.9), JAX tracing
+and lowering the 5 programs ~3 s (the cache's key is the lowered program, so it cannot skip them),
+reading the model file ~1 s, MediaPipe's models and detection. Lower would take storing the lowered
+programs too (`jax.export`).
 
-`--programs` (one run): the first photo builds 23 programs (the mean-pose start, the fit, the
+`--programs` (one run, counted before the eager array conversions were removed, so the first
+photo's count is now lower): the first photo builds 23 programs (the mean-pose start, the fit, the
 copy-and-paste prior, the track's joints, array conversions); photos of 2-8 people and sequences of
 1, 5, 8, 13 and 30 frames build none more; through MediaPipe, the first photo adds 3 (the landmark
 bodies, the reprojection, a conversion) and of 2-8 astronauts (MediaPipe finds all k) only the
