@@ -211,7 +211,7 @@ def joint_limit_residuals(full_pose: Float[Array, "55 3"]) -> Float[Array, "L"]:
 WRIST_POSE_ROWS: tuple[int, ...] = tuple(skeleton.WRIST_JOINTS[side] - 1 for side in HAND_ORDER)
 """`body_pose` rows of the wrists (`HAND_ORDER`), which the body-pose prior leaves free."""
 
-_BODY_PRIOR_ROWS = np.array([r for r in range(skeleton.NUM_BODY_JOINTS) if r not in WRIST_POSE_ROWS])
+_BODY_PRIOR_ROWS = np.array([r for r in range(skeleton.NUM_BODY_JOINTS) if r not in WRIST_POSE_ROWS], np.int32)
 
 
 def body_pose_prior(
