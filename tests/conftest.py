@@ -31,6 +31,14 @@ if "JAX_COMPILATION_CACHE_DIR" not in os.environ:
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 
 
+@pytest.fixture(scope="module")
+def float32():
+    """A module's tests in float32, the precision the fit and the pipeline run in (the suite's default
+    is x64): `pytestmark = pytest.mark.usefixtures("float32")`."""
+    with jax.enable_x64(False):
+        yield
+
+
 @pytest.fixture(scope="session")
 def embedded_model_path():
     """The embedded synthetic SMPL-X model (seed 0): the cached default, built on first use."""

@@ -17,10 +17,7 @@ from fmocap_jax.regressors.frankmocap import BodyRegressor, Linear
 from fmocap_jax.regressors.resnet import init_resnet50
 
 
-@pytest.fixture(scope="module", autouse=True)
-def float32():
-    with jax.enable_x64(False):
-        yield
+pytestmark = pytest.mark.usefixtures("float32")  # the module in float32, as the pipeline runs it
 
 
 def _random_body_net(key) -> BodyRegressor:

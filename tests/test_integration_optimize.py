@@ -27,11 +27,7 @@ from fmocap_jax.integration import (
 FRAMES = 6
 
 
-@pytest.fixture(scope="module", autouse=True)
-def float32():
-    """The fit runs in float32 (its intended precision); the suite's default is x64."""
-    with jax.enable_x64(False):
-        yield
+pytestmark = pytest.mark.usefixtures("float32")  # the module in float32, as the pipeline runs it
 
 
 @pytest.fixture(scope="module")

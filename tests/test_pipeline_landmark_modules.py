@@ -21,11 +21,7 @@ HAND_TOLERANCE = 2e-6
 """float32: a vmapped program rounds a few ulp differently from the one-hand program (radians)."""
 
 
-@pytest.fixture(scope="module", autouse=True)
-def float32():
-    """float32 throughout, as the pipeline runs the landmark modules (the suite's default is x64)."""
-    with jax.enable_x64(False):
-        yield
+pytestmark = pytest.mark.usefixtures("float32")  # the module in float32, as the pipeline runs it
 
 
 @pytest.fixture(scope="module")
