@@ -28,6 +28,14 @@ def _part(module: str) -> str:
     return parts[1] if len(parts) > 1 else "__init__"
 
 
+def _absolute_target(node: ast.ImportFrom, package: str) -> str:
+    """The absolute module name a `from ... import` names, from inside `package`."""
+    if not node.level:
+        return node.module or ""
+    base = package.split(".")[: len(package.split(".")) - (node.level - 1)]
+    return ".".join(base + ([node.module] if node.module else []))
+
+
 def _imports(path: Path) -> list[str]:
     """The fmocap_jax modules (absolute names) that one file imports."""
     rel = path.relative_to(PACKAGE.parent).with_suffix("")
@@ -35,11 +43,7 @@ def _imports(path: Path) -> list[str]:
     found = []
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.split(".")[: len(package.split(".")) - (node.level - 1)]
-                target = ".".join(base + ([node.module] if node.module else []))
-            else:
-                target = node.module or ""
+            target = _absolute_target(node, package)
             if target == "fmocap_jax" or target.startswith("fmocap_jax."):
                 names = [a.name for a in node.names]
                 subs = [f"{target}.{n}" for n in names if (PACKAGE.parent / f"{target}.{n}".replace(".", "/")).exists()
@@ -140,11 +144,7 @@ def _private_imports(module: str, path: Path) -> list[str]:
     tree = ast.parse(path.read_text())
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.split(".")[: len(package.split(".")) - (node.level - 1)]
-                target = ".".join(base + ([node.module] if node.module else []))
-            else:
-                target = node.module or ""
+            target = _absolute_target(node, package)
             if not (target == "fmocap_jax" or target.startswith("fmocap_jax.")):
                 continue
             for alias in node.names:
