@@ -73,6 +73,11 @@ class Detection:
     follows: int | None = None
     """A detector that follows people through a video (MediaPipe in video mode): the id of the person
     followed, the same in consecutive frames while the detector keeps following them; else None."""
+    found_by: dict[str, str] = dataclasses.field(default_factory=dict)
+    """Where the detector found the person and each hand: keys `person`, `left_hand`, `right_hand`
+    (a hand not found has no key), values the source's name (MediaPipe: `pose_detector`,
+    `face_detector`, `edge_region`, `followed` for the person; `pose_wrist`, `palm_detector` for a
+    hand); {} where the detector does not say (OpenPose files)."""
 
 
 def _confident(points: np.ndarray) -> np.ndarray:
