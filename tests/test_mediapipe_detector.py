@@ -17,6 +17,7 @@ import pytest
 from fmocap_jax.errors import FmocapError
 from fmocap_jax.integration.keypoints import MEDIAPIPE_HOLISTIC
 from fmocap_jax.pipeline import mediapipe_detector as mpd
+from fmocap_jax.pipeline import mediapipe_graphs as mpg
 from fmocap_jax.pipeline.detection import detection_from_keypoints
 
 pytestmark = pytest.mark.filterwarnings("ignore:SymbolDatabase.GetPrototype:UserWarning")
@@ -186,12 +187,12 @@ def test_video_filter_follows_constant_motion_without_lag():
 
 
 def test_two_lanes_keep_the_order_and_give_each_lane_its_items_in_turn():
-    """`_on_two_lanes`: even-numbered items on lane 0, odd ones on lane 1, each lane's in order (a
+    """`MediaPipeGraphs.on_two_lanes`: even-numbered items on lane 0, odd ones on lane 1, each lane's in order (a
     lane's graph never runs two calls at once), the results in the items' order."""
     import concurrent.futures
     import threading
 
-    det = object.__new__(mpd.MediaPipeDetector)
+    det = object.__new__(mpg.MediaPipeGraphs)
     calls, lock = [], threading.Lock()
 
     def work(item, lane):
@@ -200,12 +201,12 @@ def test_two_lanes_keep_the_order_and_give_each_lane_its_items_in_turn():
         return item * 10
 
     with concurrent.futures.ThreadPoolExecutor(max_workers=2) as det._pool:
-        assert det._on_two_lanes(work, [0, 1, 2, 3, 4]) == [0, 10, 20, 30, 40]
+        assert det.on_two_lanes(work, [0, 1, 2, 3, 4]) == [0, 10, 20, 30, 40]
         assert [item for lane, item in calls if lane == 0] == [0, 2, 4]
         assert [item for lane, item in calls if lane == 1] == [1, 3]
         calls.clear()
-        assert det._on_two_lanes(work, [7]) == [70] and calls == [(0, 7)]
-        assert det._on_two_lanes(work, []) == []
+        assert det.on_two_lanes(work, [7]) == [70] and calls == [(0, 7)]
+        assert det.on_two_lanes(work, []) == []
 
 
 def test_without_mediapipe_the_detector_is_a_one_line_error(monkeypatch):
@@ -402,7 +403,7 @@ def test_native_noise_is_absl_info_and_warning_lines_and_two_notices():
 
 
 def test_quiet_native_stderr_drops_only_the_noise(capfd):
-    with mpd._quiet_native_stderr():
+    with mpg.quiet_native_stderr():
         os.write(2, b"W0000 00:00:1.5    7 inference_feedback_manager.cc:114] Feedback manager requires ...\n")
         os.write(2, b"E0000 00:00:1.5    7 graph.cc:1] a real error\n")
         os.write(2, b"fmocap: warning: ours\n")

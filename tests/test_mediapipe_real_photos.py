@@ -17,6 +17,7 @@ pytest.importorskip("mediapipe")
 cv2 = pytest.importorskip("cv2")
 
 from fmocap_jax.pipeline import mediapipe_detector as mpd  # noqa: E402
+from fmocap_jax.pipeline import mediapipe_graphs as mpg  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore:SymbolDatabase.GetPrototype:UserWarning")
 
@@ -174,7 +175,7 @@ def test_crops_map_back_to_the_image(detector, astronaut):
     # from (10, 10) that holds the same pixels (both end at the image's edge).
     rgb = np.ascontiguousarray(astronaut[:, :, ::-1])
     roi = mpd.roi_from_points((220.0, 330.0), (220.0, 130.0))._replace(size=400.0)
-    with mpd._quiet_native_stderr():
+    with mpg.quiet_native_stderr():
         whole = detector._landmarks(rgb, roi, 1.0)
         crop = detector._landmarks(np.ascontiguousarray(rgb[10:, 10:]), roi._replace(cx=210.0, cy=320.0), 1.0)
     np.testing.assert_allclose(crop.pose[:, :2] + [10, 10], whole.pose[:, :2], atol=0.01)
@@ -245,7 +246,7 @@ def test_no_phantoms_in_a_letterboxed_portrait(detector, astronaut):
 
 
 def test_two_lanes_give_the_one_lane_results(ultralytics_photos, found, monkeypatch):
-    """The graphs' independent calls run on two lanes at once (`_on_two_lanes`: hands, the people
+    """The graphs' independent calls run on two lanes at once (`MediaPipeGraphs.on_two_lanes`: hands, the people
     followed, the search's windows); every call on lane 0, one after the other, gives the same
     detections, to the bit: zidane's two men still, and in video mode over 4 shifted frames."""
     image = ultralytics_photos["zidane"]
@@ -256,7 +257,7 @@ def test_two_lanes_give_the_one_lane_results(ultralytics_photos, found, monkeypa
 
     with mpd.MediaPipeDetector(static_image_mode=False) as video:
         concurrent = [[(d.keypoints, d.world_landmarks, None) for d in found["zidane"][1]]] + run(video, frames)
-    monkeypatch.setattr(mpd.MediaPipeDetector, "_on_two_lanes",
+    monkeypatch.setattr(mpg.MediaPipeGraphs, "on_two_lanes",
                         lambda self, work, items: [work(item, 0) for item in items])
     with mpd.MediaPipeDetector() as still, mpd.MediaPipeDetector(static_image_mode=False) as video:
         sequential = run(still, [image]) + run(video, frames)

@@ -1,12 +1,9 @@
 """The MediaPipe detector (`fmocap run --detector mediapipe`, the default where it imports): every visible person's body
 and hand keypoints per image, in `MEDIAPIPE_HOLISTIC` order, with MediaPipe's 3D world landmarks.
 
-Route: MediaPipe's own calculator graphs, run person by person. mediapipe 0.10.14's legacy
-`mp.solutions.pose.Pose` finds at most one person (it keeps the first BlazePose detection), and
-OpenCV's dnn cannot load the detector model (DENSIFY). But the wheel registers the graphs that
-`Pose` is built of, and `solution_base.SolutionBase` runs any graph of them, offline, with the
-models already in the wheel: nothing is downloaded and no package is added. So this module builds
-two small graphs:
+Route: MediaPipe's own calculator graphs (`mediapipe_graphs`), run person by person: mediapipe
+0.10.14's legacy `mp.solutions.pose.Pose` finds at most one person (it keeps the first BlazePose
+detection), and OpenCV's dnn cannot load the detector model (DENSIFY). The graphs used:
 
 * `PoseDetectionCpu`: the BlazePose person detector, ALL its detections (after its own
   non-maximum suppression), each with its two alignment points (hip centre, top of the body's
@@ -91,23 +88,9 @@ width changes under 9%. Per frame (the astronaut, 640 x 480, 2 cores): the pose 
 average with `redetect_every` 30. Static search on every frame instead was jumpier (zidane: box widths 208-476 px
 for the same man versus 435-495 followed).
 
-Quiet: mediapipe 0.10.14's native code logs through absl before `absl::InitializeLog()`, which goes
-straight to the process's stderr whatever GLOG_minloglevel, TF_CPP_MIN_LOG_LEVEL or
-`absl.logging.set_verbosity` say (measured), and its protobuf use warns that
-`SymbolDatabase.GetPrototype()` is deprecated on every run. So while its graphs are built and run,
-file descriptor 2 goes to a temporary file (construction runs each graph once on a blank image, so
-their models are opened, and log, inside that window rather than later from MediaPipe's threads),
-and afterwards every line but the libraries' known
-chatter (`is_native_noise`: absl/glog INFO and WARNING lines, TFLite's "Created TensorFlow Lite
-XNNPACK delegate" and absl's "All log messages before absl::InitializeLog()") is written to stderr;
-error and fatal lines (`E...`, `F...`) and anything else stay. The protobuf deprecation warning
-alone is filtered out of Python's warnings.
-
-Two cores: each MediaPipe graph runs on one core, and `SolutionBase.process` releases the GIL, so
-the detector holds two of each graph (two lanes) and runs independent calls on both at once
-(`_on_two_lanes`): a person's two hands, the landmark model of the people followed, the search's
-detector windows. The graphs are stateless (regions in, landmarks out), so the results are the same
-as one after the other; the logic that combines them stays sequential, in the same order.
+Two cores: the graphs run on two lanes (`mediapipe_graphs.MediaPipeGraphs.on_two_lanes`): a person's
+two hands, the landmark model of the people followed, the search's detector windows. The logic that
+combines their results stays sequential, in the same order.
 
 Inputs: (H, W, 3) BGR, (H, W, 4) BGRA or (H, W) grayscale images, uint8 or uint16
 (`as_bgr_uint8`).
@@ -115,25 +98,16 @@ Inputs: (H, W, 3) BGR, (H, W, 4) BGRA or (H, W) grayscale images, uint8 or uint1
 
 from __future__ import annotations
 
-import concurrent.futures
-import contextlib
 import dataclasses
 import math
-import os
-import re
-import sys
-import tempfile
-import warnings
-from collections.abc import Iterator, Sequence
-from typing import NamedTuple
+from collections.abc import Sequence
 
 import numpy as np
 
 from ..body.skeleton import HAND_ORDER
-from ..errors import FmocapError
 from ..integration.keypoints import MEDIAPIPE_HOLISTIC
 from .detection import Detection, WorldLandmarks, detection_from_keypoints
-from .progress import block_interrupts_in_this_thread
+from .mediapipe_graphs import MediaPipeGraphs, Roi, as_bgr_uint8, is_native_noise, quiet_native_stderr
 
 __all__ = [
     "DEFAULT_DETECTION_CONFIDENCE",
@@ -205,41 +179,6 @@ HAND_ROI_SHIFT = 0.9
 zidane.jpg (the hand landmark model finds the hands it found on Hands' whole-person regions)."""
 """A person's hand search region: the square on its pose landmarks' box, this much larger."""
 _FILL = 0  # the padding of square crops: black, as MediaPipe's own letterboxing
-_NATIVE_NOISE = re.compile(
-    rb"[IW]\d{4} [\d:.]+ +\d+ [^\]\s]+:\d+\] "  # absl / glog INFO and WARNING lines
-    rb"|INFO: Created TensorFlow Lite XNNPACK delegate for CPU\."
-    rb"|WARNING: All log messages before absl::InitializeLog\(\) is called are written to STDERR")
-_PROTOBUF_DEPRECATION = r"SymbolDatabase\.GetPrototype\(\) is deprecated"
-
-
-def is_native_noise(line: bytes) -> bool:
-    """Whether a line MediaPipe's native code wrote to stderr is its routine chatter (absl/glog
-    INFO and WARNING lines, TFLite's delegate notice, absl's pre-initialisation notice), not an
-    error (`E...` / `F...` lines and anything else are kept)."""
-    return _NATIVE_NOISE.match(line.lstrip()) is not None
-
-
-@contextlib.contextmanager
-def _quiet_native_stderr() -> Iterator[None]:
-    """Inside the block, file descriptor 2 writes to a temporary file; at its end the lines that
-    are not `is_native_noise` go to the real stderr. Without a usable descriptor 2, nothing changes."""
-    try:
-        sys.stderr.flush()
-        saved = os.dup(2)
-    except (OSError, ValueError, AttributeError):
-        yield
-        return
-    with tempfile.TemporaryFile() as captured:
-        os.dup2(captured.fileno(), 2)
-        try:
-            yield
-        finally:
-            os.dup2(saved, 2)
-            os.close(saved)
-            captured.seek(0)
-            kept = [line for line in captured.read().splitlines(keepends=True) if not is_native_noise(line)]
-            if kept:
-                os.write(2, b"".join(kept))
 
 
 def unmirrored_side(label: str) -> str:
@@ -324,42 +263,14 @@ def holistic_keypoints(pose: np.ndarray, hands: Sequence[np.ndarray], labels: Se
 
 
 
-def as_bgr_uint8(image: np.ndarray) -> np.ndarray:
-    """An (H, W, 3) uint8 BGR image from (H, W, 3) BGR, (H, W, 4) BGRA (alpha dropped), (H, W) or
-    (H, W, 1) grayscale, in uint8 or uint16 (the high byte kept)."""
-    array = np.asarray(image)
-    if array.dtype == np.uint16:
-        array = (array >> 8).astype(np.uint8)
-    elif array.dtype != np.uint8:
-        raise ValueError(f"expected a uint8 or uint16 BGR, BGRA or grayscale image, got dtype {array.dtype}")
-    if array.ndim == 2:
-        array = array[:, :, None]
-    if array.ndim != 3 or array.shape[2] not in (1, 3, 4) or array.shape[0] < 1 or array.shape[1] < 1:
-        raise ValueError(f"expected an (H, W, 3) BGR, (H, W, 4) BGRA or (H, W) grayscale uint8 image, "
-                         f"got shape {array.shape}")
-    if array.shape[2] == 1:
-        array = np.repeat(array, 3, axis=2)
-    return array[:, :, :3]
-
-
-class _Roi(NamedTuple):
-    """A rotated square region of an image, pixels: centre, side, rotation (radians, MediaPipe's
-    sign: the region's up direction turned clockwise from the image's)."""
-
-    cx: float
-    cy: float
-    size: float
-    rotation: float
-
-
-def roi_from_points(centre, top, scale: float = 1.25) -> _Roi:
+def roi_from_points(centre, top, scale: float = 1.25) -> Roi:
     """MediaPipe's pose region from its two alignment points, pixels (`PoseDetectionToRoi` and
     `PoseLandmarksToRoi`): the hip centre and the top of the body's circle. The square is centred
     on the hips, `2 * scale` radii across, turned so that the top point is up."""
     (x0, y0), (x1, y1) = np.asarray(centre, np.float64), np.asarray(top, np.float64)
     rotation = math.pi / 2 - math.atan2(-(y1 - y0), x1 - x0)
     rotation = (rotation + math.pi) % (2 * math.pi) - math.pi
-    return _Roi(float(x0), float(y0), float(2 * scale * math.hypot(x1 - x0, y1 - y0)), rotation)
+    return Roi(float(x0), float(y0), float(2 * scale * math.hypot(x1 - x0, y1 - y0)), rotation)
 
 
 def search_windows(height: int, width: int) -> list[tuple[int, int, int, int]]:
@@ -389,12 +300,12 @@ the image width (grace_hopper.jpg's dark left margin gave a 25-pixel "person"; b
 the right edge spans 128 of 810)."""
 
 
-def edge_regions(height: int, width: int) -> list[_Roi]:
+def edge_regions(height: int, width: int) -> list[Roi]:
     """Landmark-model regions centred on the left and right image edges (`EDGE_REGIONS`), for people
     the edge cuts through the face: BlazePose's detector finds people by their faces, so it never
     proposes them, but the landmark model finds them from a region around their body (bus.jpg's
     man walking out on the right, from a region centred at 1.0 W, 0.6 H, of side 0.45 H)."""
-    return [_Roi(x, fy * height, fs * height, 0.0) for x in (0.0, float(width)) for fy, fs in EDGE_REGIONS]
+    return [Roi(x, fy * height, fs * height, 0.0) for x in (0.0, float(width)) for fy, fs in EDGE_REGIONS]
 
 
 def pose_confidences(pose_px: np.ndarray, image_shape) -> np.ndarray:
@@ -428,7 +339,7 @@ class _Person:
     def radius(self) -> float:
         return float(np.linalg.norm(self.aux[1] - self.aux[0]))
 
-    def roi(self) -> _Roi:
+    def roi(self) -> Roi:
         return roi_from_points(self.aux[0], self.aux[1])
 
 
@@ -519,31 +430,7 @@ def _square_crop(rgb: np.ndarray, x0: int, y0: int, side: int) -> np.ndarray:
     return canvas
 
 
-def one_node_graph(calculator: str, inputs: Sequence[str], outputs: Sequence[str],
-                   side_inputs: Sequence[str] = ()) -> str:
-    """A MediaPipe graph config (text format) running one registered (sub)graph, its streams and side
-    packets passed through under the same names (`"TAG:name"`)."""
-    def lines(kind: str, items: Sequence[str], indent: str = "") -> str:
-        return "".join(f'{indent}{kind}: "{item}"\n' for item in items)
-
-    streams = (("input_stream", inputs), ("input_side_packet", side_inputs), ("output_stream", outputs))
-    outer = "".join(lines(kind, items) for kind, items in streams)
-    inner = "".join(lines(kind, items, "  ") for kind, items in streams)
-    return f'{outer}node {{\n  calculator: "{calculator}"\n{inner}}}\n'
-
-
-_DETECTION_GRAPH = one_node_graph("PoseDetectionCpu", ["IMAGE:image"], ["DETECTIONS:detections"])
-_LANDMARK_GRAPH = one_node_graph(
-    "PoseLandmarkByRoiCpu", ["IMAGE:image", "ROI:roi"],
-    ["LANDMARKS:landmarks", "WORLD_LANDMARKS:world_landmarks", "AUXILIARY_LANDMARKS:auxiliary_landmarks"],
-    ["MODEL_COMPLEXITY:model_complexity"])
-_HAND_GRAPH = one_node_graph(
-    "HandLandmarkCpu", ["IMAGE:image", "ROI:roi"],
-    ["LANDMARKS:landmarks", "WORLD_LANDMARKS:world_landmarks", "HANDEDNESS:handedness"],
-    ["MODEL_COMPLEXITY:model_complexity"])
-
-
-def hand_roi_from_pose(pose_px: np.ndarray, side: int) -> _Roi | None:
+def hand_roi_from_pose(pose_px: np.ndarray, side: int) -> Roi | None:
     """The region of one hand from the pose landmarks (MediaPipe Holistic's idea, without its recrop
     model): centred `HAND_ROI_SHIFT` of the way from the wrist to its pinky/index knuckles' centre,
     `HAND_ROI_SCALE` times the longer of that distance and the knuckles' spread, turned so that the
@@ -558,7 +445,7 @@ def hand_roi_from_pose(pose_px: np.ndarray, side: int) -> _Roi | None:
     if not size > 1.0:
         return None
     centre = wrist + HAND_ROI_SHIFT * direction
-    return _Roi(float(centre[0]), float(centre[1]), size, math.atan2(direction[0], -direction[1]))
+    return Roi(float(centre[0]), float(centre[1]), size, math.atan2(direction[0], -direction[1]))
 
 
 class MediaPipeDetector:
@@ -590,40 +477,8 @@ class MediaPipeDetector:
             raise ValueError(f"max_people must be at least 1 or None, got {max_people}")
         if redetect_every < 1:
             raise ValueError(f"redetect_every must be at least 1, got {redetect_every}")
-        try:
-            import mediapipe as mp
-        except ImportError as exc:
-            raise FmocapError(f"--detector mediapipe needs mediapipe ({exc}): install the project's "
-                              "`detect` extra in an environment without opencv-python-headless "
-                              "(see README)") from None
-        solutions = getattr(mp, "solutions", None)
-        if solutions is None:
-            raise FmocapError(f"mediapipe {getattr(mp, '__version__', '?')} lacks the legacy "
-                              "mp.solutions API: install the `detect` extra (mediapipe==0.10.14)")
-        from mediapipe.framework.formats import rect_pb2
-        from mediapipe.python import solution_base
-
-        warnings.filterwarnings("ignore", message=_PROTOBUF_DEPRECATION, category=UserWarning)
-        self._rect = rect_pb2.NormalizedRect
-        configs = {
-            "detect": dict(graph_config=_DETECTION_GRAPH, calculator_params={
-                "posedetectioncpu__TensorsToDetectionsCalculator.min_score_thresh": float(min_detection_confidence)}),
-            "landmark": dict(graph_config=_LANDMARK_GRAPH, side_inputs={"model_complexity": 1}, calculator_params={
-                "poselandmarkbyroicpu__tensorstoposelandmarksandsegmentation__ThresholdingCalculator.threshold":
-                MIN_PRESENCE}),
-            "hand": dict(graph_config=_HAND_GRAPH, side_inputs={"model_complexity": 1}, calculator_params={
-                "handlandmarkcpu__ThresholdingCalculator.threshold": float(min_hand_confidence)})}
-        blank = np.zeros((64, 64, 3), np.uint8)  # nobody: opens the graphs' models now
-        region = {"image": blank, "roi": self._normalized(_Roi(32, 32, 64, 0), blank.shape)}
-        with _quiet_native_stderr():
-            # two of each graph, one per lane (`_on_two_lanes`)
-            self._models = {name: tuple(solution_base.SolutionBase(**config) for _ in range(2))
-                            for name, config in configs.items()}
-            for name, lanes in self._models.items():
-                for model in lanes:
-                    model.process(blank if name == "detect" else region)
-        self._pool = concurrent.futures.ThreadPoolExecutor(
-            max_workers=2, thread_name_prefix="mediapipe", initializer=block_interrupts_in_this_thread)
+        self._graphs = MediaPipeGraphs({"pose_detector": min_detection_confidence, "pose_landmarks": MIN_PRESENCE,
+                                        "hand_landmarks": min_hand_confidence})
         self.static_image_mode = bool(static_image_mode)
         self.max_people = max_people
         self.redetect_every = int(redetect_every)
@@ -636,39 +491,24 @@ class MediaPipeDetector:
 
     # --- the stages -----------------------------------------------------------------------------
 
-    def _normalized(self, roi: _Roi, shape):
-        height, width = shape[:2]
-        return self._rect(x_center=roi.cx / width, y_center=roi.cy / height, width=roi.size / width,
-                          height=roi.size / height, rotation=roi.rotation)
-
-    def _on_two_lanes(self, work, items: Sequence) -> list:
-        """`[work(item, lane) for item in items]`, with the items split between the two lanes' graphs
-        run concurrently (even-numbered items on lane 0, odd ones on lane 1, each lane in order)."""
-        if len(items) < 2:
-            return [work(item, 0) for item in items]
-        halves = list(self._pool.map(lambda lane: [work(item, lane) for item in items[lane::2]], (0, 1)))
-        results = [None] * len(items)
-        results[0::2], results[1::2] = halves
-        return results
-
     def _detections(self, rgb: np.ndarray, window, lane: int = 0) -> list[tuple[float, np.ndarray]]:
         """BlazePose detections in one window: (score, (2, 2) hip centre and body-circle top, pixels)."""
         x0, y0, x1, y1 = window
         crop = rgb if (x0, y0, x1, y1) == (0, 0, rgb.shape[1], rgb.shape[0]) else \
             np.ascontiguousarray(rgb[y0:y1, x0:x1])
         found = []
-        for detection in self._models["detect"][lane].process(crop).detections or ():
+        for detection in self._graphs.process("pose_detector", crop, lane=lane).detections or ():
             points = detection.location_data.relative_keypoints
             top = np.array([(x0 + points[i].x * (x1 - x0), y0 + points[i].y * (y1 - y0)) for i in (0, 1)])
             found.append((float(detection.score[0]), top))
         return found
 
-    def _landmarks(self, rgb: np.ndarray, roi: _Roi, score: float, lane: int = 0) -> _Person | None:
+    def _landmarks(self, rgb: np.ndarray, roi: Roi, score: float, lane: int = 0) -> _Person | None:
         """The pose landmark model on one region of the full image (MediaPipe crops and rotates it to
         256 x 256 and projects the landmarks back to the image), or None (nobody there)."""
         if not roi.size > 1.0:
             return None
-        result = self._models["landmark"][lane].process({"image": rgb, "roi": self._normalized(roi, rgb.shape)})
+        result = self._graphs.process("pose_landmarks", rgb, roi, lane)
         if result.landmarks is None or result.world_landmarks is None or result.auxiliary_landmarks is None:
             return None
         height, width = rgb.shape[:2]
@@ -686,7 +526,7 @@ class MediaPipeDetector:
         then from its landmarks'); then, with no `min_score`, the `edge_regions` (score 0)."""
         found = list(found)
         known = len(found)
-        candidates = [d for found_in in self._on_two_lanes(lambda window, lane: self._detections(rgb, window, lane),
+        candidates = [d for found_in in self._graphs.on_two_lanes(lambda window, lane: self._detections(rgb, window, lane),
                                                             search_windows(*rgb.shape[:2])) for d in found_in]
         for score, top in sorted(candidates, key=lambda d: -d[0]):
             if score < min_score or _explained(top, found):
@@ -694,7 +534,7 @@ class MediaPipeDetector:
             self._add_person(rgb, self._landmarks(rgb, roi_from_points(top[0], top[1]), score), found)
         if min_score <= 0.0:  # people cut through the face by the edge (no detection score to pass a bar)
             height, width = rgb.shape[:2]
-            at_edges = self._on_two_lanes(lambda roi, lane: self._landmarks(rgb, roi, 0.0, lane),
+            at_edges = self._graphs.on_two_lanes(lambda roi, lane: self._landmarks(rgb, roi, 0.0, lane),
                                           edge_regions(height, width))
             for person in at_edges:
                 if person is not None:
@@ -719,7 +559,7 @@ class MediaPipeDetector:
         if self._track_shape != rgb.shape:
             self._tracks = []
         people, lost = [], False
-        followed = self._on_two_lanes(lambda previous, lane: self._landmarks(rgb, previous.roi(), previous.score, lane),
+        followed = self._graphs.on_two_lanes(lambda previous, lane: self._landmarks(rgb, previous.roi(), previous.score, lane),
                                       self._tracks)
         for previous, person in zip(self._tracks, followed):
             if person is None or any(_same_person(person, p) for p in people) or _phantom(person, people):
@@ -742,15 +582,15 @@ class MediaPipeDetector:
         height, width = rgb.shape[:2]
         rois = [hand_roi_from_pose(person.pose, side) for side in (0, 1) if confidence[POSE_WRISTS[side]]]
 
-        def hand(roi: _Roi, lane: int):
-            result = self._models["hand"][lane].process({"image": rgb, "roi": self._normalized(roi, rgb.shape)})
+        def hand(roi: Roi, lane: int):
+            result = self._graphs.process("hand_landmarks", rgb, roi, lane)
             if result.landmarks is None or result.world_landmarks is None or result.handedness is None:
                 return None
             pixels = np.array([(p.x * width, p.y * height) for p in result.landmarks.landmark])
             metres = np.array([(p.x, p.y, p.z) for p in result.world_landmarks.landmark])
             return pixels, metres, result.handedness.classification[0].label
 
-        return [h for h in self._on_two_lanes(hand, [roi for roi in rois if roi is not None]) if h is not None]
+        return [h for h in self._graphs.on_two_lanes(hand, [roi for roi in rois if roi is not None]) if h is not None]
 
     def _detection(self, rgb: np.ndarray, person: _Person) -> Detection | None:
         """The person as a `Detection`, or None (too few confident landmarks: counted as rejected)."""
@@ -785,10 +625,10 @@ class MediaPipeDetector:
         a `Detection` per person, most confident first, with `MEDIAPIPE_HOLISTIC` keypoints in
         pixels and `world_landmarks`."""
         image = as_bgr_uint8(image_bgr)
-        if self._models is None:
+        if self._graphs is None:
             raise ValueError("the MediaPipe detector is closed")
         rgb = np.ascontiguousarray(image[:, :, ::-1])
-        with _quiet_native_stderr():
+        with quiet_native_stderr():
             if self.static_image_mode:
                 people = self._search(rgb)
             else:
@@ -808,13 +648,9 @@ class MediaPipeDetector:
 
     def close(self) -> None:
         """Frees MediaPipe's graphs (again: nothing); the detector cannot be called afterwards."""
-        if self._models is not None:
-            self._pool.shutdown()
-            with _quiet_native_stderr():
-                for lanes in self._models.values():
-                    for model in lanes:
-                        model.close()
-            self._models = None
+        if self._graphs is not None:
+            self._graphs.close()
+            self._graphs = None
             self._tracks = []
 
     def __enter__(self) -> MediaPipeDetector:
