@@ -214,3 +214,90 @@ def test_prior_terms_are_the_objectives_formulas(model):
     full = jnp.zeros((55, 3), jnp.float32).at[knee, axis].set(upper + 0.1)
     limits = np.asarray(objective.joint_limit_prior(w, full))
     np.testing.assert_allclose(limits, np.eye(len(objective.JOINT_LIMITS))[0] * 0.5, atol=1e-5)
+
+
+def test_upright_prior_is_a_hinge_at_45_degrees_switched_by_unseen_legs():
+    """`upright_prior`: zero within 45 degrees of upright, `sqrt(w) (cos 45 - cos tilt)` beyond,
+    zero where a leg is seen; `legs_unseen` reads the hips, knees and ankles."""
+    from fmocap_jax.body import skeleton
+    from fmocap_jax.geometry.camera import UPRIGHT
+    from fmocap_jax.geometry.rotation import matrix_to_axis_angle
+    from fmocap_jax.integration import objective
+    from fmocap_jax.integration.keypoints import OPENPOSE_BODY25_HANDS as kset
+
+    w = FitWeights(upright=4.0)
+    for tilt, want in ((0.0, 0.0), (40.0, 0.0), (60.0, 2.0 * (np.cos(np.pi / 4) - 0.5)),
+                       (120.0, 2.0 * (np.cos(np.pi / 4) + 0.5))):
+        turn = np.array([[1, 0, 0], [0, np.cos(np.deg2rad(tilt)), -np.sin(np.deg2rad(tilt))],
+                         [0, np.sin(np.deg2rad(tilt)), np.cos(np.deg2rad(tilt))]])
+        orient = matrix_to_axis_angle(jnp.asarray(turn @ UPRIGHT, jnp.float32))
+        got = np.asarray(objective.upright_prior(w, orient, jnp.float32(1.0)))
+        np.testing.assert_allclose(got, [want], atol=1e-5)
+        assert float(objective.upright_prior(w, orient, jnp.float32(0.0))[0]) == 0.0
+    legs = np.array([j in {skeleton.JOINT_NAMES.index(n) for n in objective.LEG_JOINTS}
+                     for j in kset.joint_ids])
+    assert legs.sum() == 6
+    conf = np.where(legs, 0.0, 1.0).astype(np.float32)
+    obs = lambda c: KeypointObservation(jnp.zeros((kset.num_keypoints, 2)), jnp.asarray(c), None)  # noqa: E731
+    assert float(objective.legs_unseen(kset, obs(conf))) == 1.0
+    conf[np.flatnonzero(legs)[3]] = 0.4  # one knee seen
+    assert float(objective.legs_unseen(kset, obs(conf))) == 0.0
+
+
+def _tilt_deg(global_orient) -> np.ndarray:
+    """(T,) degrees between each body's up axis and the camera's up."""
+    from fmocap_jax.geometry.camera import UPRIGHT
+
+    rotations = np.asarray(jax.vmap(fj.axis_angle_to_matrix)(jnp.asarray(global_orient)), np.float64)
+    return np.rad2deg(np.arccos(np.clip(rotations[:, :, 1] @ UPRIGHT[:, 1], -1.0, 1.0)))
+
+
+def _tipped(whole_body, degrees: float):
+    """`whole_body` (a batch) with each root turned `degrees` about the camera's x axis (toward it)."""
+    turn = fj.axis_angle_to_matrix(jnp.array([np.deg2rad(degrees), 0.0, 0.0], jnp.float32))
+    orient = jax.vmap(lambda a: fj.matrix_to_axis_angle(turn @ fj.axis_angle_to_matrix(a)))(
+        whole_body.params.global_orient)
+    return whole_body._replace(params=whole_body.params._replace(global_orient=orient))
+
+
+def test_unseen_legs_stay_at_the_prior_a_tipped_body_is_held_upright_and_the_head_fits_the_face(model, clip,
+                                                                                                fitted):
+    """Upper-body keypoints only (hips, knees, ankles and feet at confidence 0: legs behind a
+    table), the prior and the start tipped 70 degrees toward the camera (a root the keypoints left
+    barely constrain). Without the upright term the fit stays tipped (measured 57-67 degrees);
+    with it the body comes back to the hinge (measured 47-49 degrees) at no worse reprojection.
+    The unseen legs stay at the prior's pose (they move no keypoint: measured 0.0 degrees), and
+    the fitted head's size in the image is within 25% of the true head's (measured 0.93-1.04 of it,
+    width and height)."""
+    from fmocap_jax.body import skeleton
+    from fmocap_jax.geometry.camera import body_camera_to_image
+    from fmocap_jax.integration.keypoints import OPENPOSE_BODY25_HANDS as kset
+
+    lower = {"pelvis", "left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle"}
+    feet = {"LBigToe", "LSmallToe", "LHeel", "RBigToe", "RSmallToe", "RHeel"}
+    unseen = np.array([(j is not None and j < skeleton.NUM_JOINTS and skeleton.JOINT_NAMES[j] in lower)
+                       or name in feet for name, j in zip(kset.keypoint_names, kset.joint_ids)])
+    conf = np.asarray(clip.observation.confidence).copy()
+    conf[:, unseen] = 0.0
+    observation = clip.observation._replace(confidence=jnp.asarray(conf))
+    prior, init = _paste(model, clip)
+    prior, init = _tipped(prior, 70.0), _tipped(init, 70.0)
+    held = fit_whole_body_frames(model, FitConfig(), prior, init, observation)
+    free = fit_whole_body_frames(model, FitConfig(weights=FitWeights(upright=0.0)), prior, init, observation)
+    assert np.all(_tilt_deg(free.whole_body.params.global_orient) > 55.0)
+    assert np.all(_tilt_deg(held.whole_body.params.global_orient) < 50.0)
+    assert np.all(np.asarray(held.reproj_px_final) <= np.asarray(free.reproj_px_final) + 0.5)
+    legs = [skeleton.JOINT_NAMES.index(n) - 1 for n in sorted(lower - {"pelvis"})]
+    np.testing.assert_allclose(np.asarray(held.whole_body.params.body_pose)[:, legs],
+                               np.asarray(prior.params.body_pose)[:, legs], atol=np.deg2rad(0.5))
+    head = np.asarray(model.lbs_weights)[:, [skeleton.JOINT_NAMES.index(n) for n in ("head", "jaw")]].sum(1) > 0.5
+
+    def head_extent(whole_body):
+        def one(params, camera, crop):
+            return body_camera_to_image(fj.smplx_forward(model, params).vertices, camera, crop)[:, :2]
+
+        points = np.asarray(jax.vmap(one)(whole_body.params, whole_body.camera, observation.crop))[:, head]
+        return points.max(axis=1) - points.min(axis=1)  # (T, 2) pixels
+
+    ratio = head_extent(held.whole_body) / head_extent(clip.truth)
+    assert np.all(np.abs(ratio - 1.0) < 0.25), ratio

@@ -20,10 +20,22 @@ F_pri, the regressors' outputs as a prior, a shape regulariser and joint-angle l
     shape          sqrt(w_s + w_sr) (beta_w - beta*),  beta* = w_s beta_b / (w_s + w_sr)
                    (the sum of closeness to the body module's beta and a pull toward zero)
     joint limits   sqrt(w_lim) (relu(lo - a) + relu(a - hi))  per limited axis-angle component a
+    upright        sqrt(w_up) u relu(cos(45 deg) - up(phi_w) . up_cam)     one residual
+                   (u = 1 where the person's legs are unseen, else 0; see below)
+
+The upright term holds a person whose legs are unseen (every hip, knee and ankle keypoint of
+confidence 0: legs behind a table, a portrait cut at the chest) from tipping over. Such a body's
+root orientation is barely constrained by the keypoints left (shoulders, arms, face), and the
+optimisation can turn it far toward or away from the camera, or onto its side. `up(phi_w)` is the
+body's up axis (the model frame's +y) turned by the global orientation into the camera frame,
+`up_cam` the camera's up (`geometry.camera.UPRIGHT` applied to +y: image up); their dot product is
+the cosine of the body's tilt from upright. Up to `UPRIGHT_FREE_DEG` (45 degrees) the term is zero,
+so leaning and turning stay free; beyond it the residual grows with the cosine's shortfall. Where a
+leg keypoint is seen, the legs place the body and the term is off.
 
 Each term is one function here, the only place it is written: `keypoint_residuals` (F_2d, or
 `keypoint_residuals_from_joints` given the model keypoints), `body_pose_prior`, `hand_pose_prior`,
-`hand_orient_prior`, `shape_prior` and `joint_limit_prior`. `optimize` stacks them into the
+`hand_orient_prior`, `shape_prior`, `joint_limit_prior` and `upright_prior`. `optimize` stacks them into the
 solver's residual vector and differentiates them (its closed-form Jacobian composes the same
 functions with the kinematics' derivatives).
 
@@ -52,7 +64,8 @@ from jaxtyping import Array, Float
 from ..body import skeleton
 from ..body.body_model import SmplxModel, SmplxParams, full_pose, shape_coefficients
 from ..body.skeleton import HAND_ORDER
-from ..geometry.camera import CropInfo, image_to_crop, project_body_weak_perspective
+from ..geometry.camera import UPRIGHT, CropInfo, image_to_crop, project_body_weak_perspective
+from ..geometry.rotation import axis_angle_to_matrix
 from .keypoints import KeypointSet
 from .kinematics import fitting_keypoints
 
@@ -60,6 +73,8 @@ __all__ = [
     "FitWeights",
     "JOINT_LIMITS",
     "KeypointObservation",
+    "LEG_JOINTS",
+    "UPRIGHT_FREE_DEG",
     "WRIST_POSE_ROWS",
     "as_weight",
     "body_pose_prior",
@@ -76,6 +91,8 @@ __all__ = [
     "safe_sqrt",
     "sanitize_observation",
     "shape_prior",
+    "upright_prior",
+    "legs_unseen",
 ]
 
 
@@ -110,6 +127,12 @@ class FitWeights(eqx.Module):
     """Pull of the betas toward the mean shape (zero)."""
     joint_limits: Array = eqx.field(default=1.0e4, converter=as_weight)
     """Per rad^2 beyond a joint limit."""
+    upright: Array = eqx.field(default=1.0e3, converter=as_weight)
+    """Of the upright term (a person whose legs are unseen), per unit of the tilt's cosine below
+    cos(45 deg) squared: at 60 degrees of tilt (shortfall 0.21) it costs 22, as much as a 7 px
+    crop-pixel error on each of 3 keypoints at the default keypoint weight, and ten times what the
+    landmark body's pose prior (weight 10) charges for 20 degrees of the root: it overrules the
+    prior's root but not clear 2D evidence."""
 
 
 class KeypointObservation(NamedTuple):
@@ -259,6 +282,37 @@ def joint_limit_prior(weights: FitWeights, full_pose: Float[Array, "55 3"]) -> F
     """`sqrt(w_lim) (relu(lo - a) + relu(a - hi))` for each `JOINT_LIMITS` row of the full pose
     (mean hand included, axis-angle radians)."""
     return safe_sqrt(weights.joint_limits) * joint_limit_residuals(full_pose)
+
+
+LEG_JOINTS = ("left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle")
+"""The skeleton joints whose keypoints say that a person's legs are seen (any of them of confidence
+above 0: the upright term is off)."""
+UPRIGHT_FREE_DEG = 45.0
+"""Tilt from upright, degrees, that the upright term leaves free (a seated person leans, a bowing
+one bends at the hips, not at the root, in the model)."""
+_LEG_JOINT_IDS = frozenset(skeleton.JOINT_NAMES.index(name) for name in LEG_JOINTS)
+
+
+def legs_unseen(keypoints: KeypointSet, observation: KeypointObservation) -> Float[Array, ""]:
+    """1.0 where the set has leg keypoints (`LEG_JOINTS`) and every one of them is unseen
+    (confidence 0 or not finite) in `observation`, else 0.0 (the upright term's switch)."""
+    rows = np.array([k for k, j in enumerate(keypoints.joint_ids) if j in _LEG_JOINT_IDS], np.int32)
+    _, conf = sanitize_observation(observation)
+    if not len(rows):
+        return jnp.zeros((), conf.dtype)
+    return jnp.all(conf[rows] <= 0).astype(conf.dtype)
+
+
+def upright_prior(weights: FitWeights, global_orient: Float[Array, "3"], unseen: Float[Array, ""]
+                  ) -> Float[Array, "1"]:
+    """`sqrt(w_up) u relu(cos(UPRIGHT_FREE_DEG) - up(phi) . up_cam)`: zero while the body's up axis
+    (model +y turned by `global_orient`, axis-angle, camera frame) is within 45 degrees of the
+    camera's up (`UPRIGHT` applied to +y), growing with the tilt's cosine beyond; `unseen` is
+    `legs_unseen` (0 switches the term off)."""
+    body_up = axis_angle_to_matrix(global_orient)[:, 1]
+    camera_up = jnp.asarray(UPRIGHT[:, 1], global_orient.dtype)
+    shortfall = jax.nn.relu(float(np.cos(np.deg2rad(UPRIGHT_FREE_DEG))) - body_up @ camera_up)
+    return (safe_sqrt(weights.upright) * unseen * shortfall)[None]
 
 
 def keypoint_residuals(

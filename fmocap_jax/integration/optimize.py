@@ -59,8 +59,10 @@ from .objective import (
     joint_limit_prior,
     keypoint_residuals,
     keypoint_residuals_from_joints,
+    legs_unseen,
     mean_reprojection_px,
     shape_prior,
+    upright_prior,
 )
 from ..body.skeleton import HAND_ORDER
 from .wrist import wrist_global_rotmats
@@ -183,6 +185,7 @@ def _prior_terms(y: FitVariables, problem: _Problem, config: FitConfig) -> dict[
         terms["shape"] = shape_prior(w, y.betas, prior.betas)
     if config.joint_limits:
         terms["joint_limits"] = joint_limit_prior(w, full_pose(problem.model, _unpack(problem, y, config.fit_shape)))
+    terms["upright"] = upright_prior(w, y.global_orient, legs_unseen(config.keypoints, problem.observation))
     return terms
 
 
