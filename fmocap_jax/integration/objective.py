@@ -129,10 +129,10 @@ class FitWeights(eqx.Module):
     """Per rad^2 beyond a joint limit."""
     upright: Array = eqx.field(default=1.0e3, converter=as_weight)
     """Of the upright term (a person whose legs are unseen), per unit of the tilt's cosine below
-    cos(45 deg) squared: at 60 degrees of tilt (shortfall 0.21) it costs 22, as much as a 7 px
-    crop-pixel error on each of 3 keypoints at the default keypoint weight, and ten times what the
-    landmark body's pose prior (weight 10) charges for 20 degrees of the root: it overrules the
-    prior's root but not clear 2D evidence."""
+    cos(45 deg), squared: at 60 degrees of tilt (shortfall 0.21) its squared norm is 43, what a
+    3.8 crop-pixel error on each of 3 keypoints costs at the default keypoint weight and 35 times
+    what the landmark body's pose prior (weight 10) charges for turning the root 20 degrees: it
+    overrules the prior's root but not clear 2D evidence."""
 
 
 class KeypointObservation(NamedTuple):
