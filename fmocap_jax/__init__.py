@@ -56,6 +56,7 @@ _PUBLIC = {
     "load_hand_info": "body.hand_model",
     "make_hand_model": "body.hand_model",
     "mirror_hand_params": "body.hand_model",
+    "betas_from_world_landmarks": "integration",
     "copy_and_paste": "integration",
     "exemplar_fine_tune": "integration",
     "ExemplarConfig": "integration",

@@ -13,6 +13,7 @@ from .kinematics import fitting_keypoints as fitting_keypoints
 from .kinematics import keypoints_3d as keypoints_3d
 from .kinematics import KeypointTangents as KeypointTangents
 from .kinematics import keypoints_jvp as keypoints_jvp
+from .landmark_shape import betas_from_world_landmarks as betas_from_world_landmarks
 from .objective import FitWeights as FitWeights
 from .objective import geman_mcclure as geman_mcclure
 from .objective import JOINT_LIMITS as JOINT_LIMITS
