@@ -212,8 +212,10 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser("run", help="motion capture: images or a video in, whole-body SMPL-X motion out")
     run.add_argument("input", type=Path, help="an image, a folder of images, or a video file")
     run.add_argument("--out", type=Path, required=True, help="output folder")
-    run.add_argument("--mode", choices=("copy-paste", "optimize"), default="copy-paste",
-                     help="integration: copy-and-paste (eq. 7-8) or the optimisation (eq. 9) (default copy-paste)")
+    run.add_argument("--mode", choices=("auto", "copy-paste", "optimize"), default="auto",
+                     help="integration: copy-and-paste (eq. 7-8) or the optimisation (eq. 9); default auto: "
+                          "copy-paste with FrankMocap's body network (--body-checkpoint), else optimize (MediaPipe's "
+                          "landmarks or the mean pose are fitted to the keypoints); the mode run is in summary.json")
     run.add_argument("--detector", choices=("auto", "openpose", "mediapipe", "none"), default="auto",
                      help="where keypoints and boxes come from (default auto: openpose with --keypoints DIR, "
                           "else MediaPipe, which also gives 3D landmarks standing in for missing weights)")
@@ -249,8 +251,9 @@ def build_parser() -> argparse.ArgumentParser:
                       help="an OpenCV camera index (0, 1, ...) or a video file / stream URL (played at its own "
                            "frame rate as a stand-in camera)")
     live.add_argument("--port", type=int, default=8080, help="the page's port (default 8080; the next free one if taken)")
-    live.add_argument("--mode", choices=("copy-paste", "optimize"), default="copy-paste",
-                      help="integration per frame (default copy-paste; optimize when the machine keeps up)")
+    live.add_argument("--mode", choices=("auto", "copy-paste", "optimize"), default="auto",
+                      help="integration per frame; default auto: copy-paste with FrankMocap's body network, else "
+                           "optimize (each followed person warm-started; costlier per frame than copy-paste)")
     live.add_argument("--record", type=Path, default=None, metavar="DIR",
                       help="also write a run folder as `fmocap run` does (records, tracks, BVH, summary.json)")
     live.add_argument("--detection-confidence", type=float, default=0.3, metavar="P",

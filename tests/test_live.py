@@ -142,7 +142,7 @@ def test_record_writes_a_complete_run_folder(tmp_path, capsys):
     assert "serving on http://127.0.0.1:" in err
     summary = json.loads((out / "summary.json").read_text())
     assert 1 <= summary["num_frames"] <= 6
-    assert summary["mode"] == "copy-paste" and summary["detector"] == "mediapipe"
+    assert summary["mode"] == "optimize" and summary["detector"] == "mediapipe"  # auto: landmarks are fitted
     assert summary["source"]["kind"] == "video" and summary["source"]["frames_processed"] == summary["num_frames"]
     assert summary["tracks"], "the astronaut makes a track"
     assert all(f["people"] for f in summary["frames"])

@@ -633,3 +633,27 @@ def test_checkpoint_errors_name_the_checkpoint_before_its_mean_file(tmp_path, ca
     line = one_line_error(capsys, base + ["--body-checkpoint", str(tmp_path / "missing.pt"),
                                           "--hand-checkpoint", str(tmp_path / "missing.pth")], "missing.pt")
     assert "missing.pth" not in line
+
+
+def test_auto_mode_fits_without_a_body_network_and_pastes_with_one():
+    """`--mode auto` (the default): MediaPipe's landmarks and the mean pose are fitted (optimize),
+    FrankMocap's body network is pasted (copy-paste, the paper's); no keypoints: copy-paste. The
+    mode run and a note say so; an explicit mode is kept."""
+    from fmocap_jax.integration.keypoints import MEDIAPIPE_HOLISTIC
+    from fmocap_jax.pipeline.run import plan_run
+
+    class Sources:
+        def __init__(self, body, hands):
+            self.body_source, self.hand_source = body, hands
+
+    assert RunOptions().mode == "auto"
+    for body, hands, keypoints, want in (("mediapipe_landmarks", "mediapipe_landmarks", MEDIAPIPE_HOLISTIC, "optimize"),
+                                         ("mean_pose", "mean_hand", OPENPOSE_BODY25_HANDS, "optimize"),
+                                         ("frankmocap_network", "frankmocap_network", OPENPOSE_BODY25_HANDS,
+                                          "copy-paste"),
+                                         ("frankmocap_network", "frankmocap_network", None, "copy-paste")):
+        plan = plan_run(RunOptions(), Sources(body, hands), keypoints)
+        assert plan.mode == want and any(note.startswith(f"--mode auto: {want}") for note in plan.notes), plan
+        explicit = plan_run(RunOptions(mode="copy-paste"), Sources(body, hands), keypoints)
+        assert explicit.mode == ("optimize" if body == "mean_pose" else "copy-paste")
+        assert not any("--mode auto" in note for note in explicit.notes)

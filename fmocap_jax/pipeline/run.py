@@ -58,11 +58,19 @@ from .progress import InterruptGuard, RunProgress
 from .records import PARAM_FIELDS, FrameRecord, ModuleOutputs, read_frame_record, record_path, write_frame_record
 from .sources import Frame, open_source
 
-__all__ = ["MODES", "DETECTORS", "EXPORTS", "STAGES", "ChunkFit", "FitCarry", "RunOptions", "RunPlan", "RunReport",
+__all__ = ["AUTO_MODES", "MODES", "DETECTORS", "EXPORTS", "STAGES", "ChunkFit", "FitCarry", "RunOptions", "RunPlan", "RunReport",
            "StageSeconds", "check_out_dir", "fit_chunk", "load_regressors", "module_sources", "plan_run", "poor_fit",
            "print_notes", "resolve_detector", "run_pipeline", "write_records"]
 
-MODES = ("copy-paste", "optimize")
+MODES = ("auto", "copy-paste", "optimize")
+"""`--mode`: `auto` (the default) resolves in `plan_run` to `AUTO_MODES`' mode for what predicts the
+bodies; `copy-paste` (paper eq. 7-8) and `optimize` (eq. 9) as asked."""
+AUTO_MODES = {"frankmocap_network": "copy-paste", "simulated": "copy-paste", "mediapipe_landmarks": "optimize",
+              "mean_pose": "optimize"}
+"""`--mode auto` by body source (`module_sources`): a network's prediction is pasted as the paper does
+(its own 2D alignment came with it); MediaPipe's landmarks are only bone directions, whose pasted
+body misses its keypoints (measured on a group photo: 14-40 px, 3.8-10.3% of the box heights), so
+they are fitted; the mean pose is always fitted. A body source not listed: copy-paste."""
 DETECTORS = ("auto", "openpose", "mediapipe", "none")
 DEFAULT_DETECTION_CONFIDENCE = 0.3
 """MediaPipe's person-detection threshold by default (zidane.jpg's man on the right scores 0.38)."""
@@ -106,7 +114,8 @@ STAGES = StageSeconds._fields
 class RunOptions:
     """What `run_pipeline` does (the `fmocap run` options)."""
 
-    mode: str = "copy-paste"
+    mode: str = "auto"
+    """`auto` (`AUTO_MODES`: fit unless FrankMocap's body network ran), `copy-paste` or `optimize`."""
     detector: str = "auto"
     """`auto`: `openpose` where `keypoints` is given, else `mediapipe` where it imports (else a
     one-line error naming the options); or `openpose`, `mediapipe`, `none`."""
@@ -295,7 +304,7 @@ def _make_detector(options: RunOptions, num_frames: int | None, video: bool) -> 
                                      min_detection_confidence=options.detection_confidence)
 
         def close() -> dict[str, int]:
-            counts = {"people_rejected": detector.people_rejected, "hands_dropped": detector.hands_dropped}
+            counts = dict(detector.counts)
             detector.close()
             return counts
 
@@ -324,8 +333,9 @@ class RunPlan(NamedTuple):
     detector (`plan_run`); `fmocap run` and `fmocap live` alike."""
 
     mode: str
-    """`copy-paste` or `optimize`: the options' mode, except that copy-and-paste without body
-    weights (which would paste the mean pose) becomes `optimize`."""
+    """`copy-paste` or `optimize`: the options' mode, `auto` resolved (`AUTO_MODES`; copy-paste
+    without keypoints), except that copy-and-paste without body weights (which would paste the mean
+    pose) becomes `optimize`."""
     keypoint_set: KeypointSet | None
     """The detections' keypoints; None: there are none (`--detector none`)."""
     config: FitConfig | None
@@ -349,7 +359,12 @@ def plan_run(options: RunOptions, regressors, keypoint_set: KeypointSet | None) 
         elif modules[key] == "mediapipe_landmarks":
             notes.append(LANDMARK_NOTE.format(what=what))
     mode = options.mode
-    if mode == "copy-paste" and modules["body"] == "mean_pose":
+    if mode == "auto":
+        mode = AUTO_MODES.get(modules["body"], "copy-paste") if keypoint_set is not None else "copy-paste"
+        notes.append(f"--mode auto: {mode}" + (
+            " (the paper's copy-and-paste of the networks' outputs)" if mode == "copy-paste" else
+            " (the body is fitted to the keypoints: without FrankMocap's body network nothing else aligns it)"))
+    elif mode == "copy-paste" and modules["body"] == "mean_pose":
         mode = "optimize"
         notes.append("--mode copy-paste without body weights would paste the mean pose: fitting instead (optimize)")
     config = None
