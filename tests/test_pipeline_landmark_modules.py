@@ -101,3 +101,11 @@ def test_a_chunk_is_one_body_call_and_one_hand_call(model, monkeypatch):
                 for got, expected in zip(jax.tree.leaves(hand), jax.tree.leaves(want)):
                     np.testing.assert_allclose(got, np.asarray(expected), rtol=0, atol=HAND_TOLERANCE)
             assert list(prediction.hands_present) == [b is not None for b in det.hand_boxes]
+    # the landmark bodies' shape: the betas of their world landmarks' lengths; the mean pose's: zeros
+    from fmocap_jax.integration.landmark_shape import betas_from_world_landmarks
+
+    for frame, dets in zip(out, people):
+        for prediction, det in zip(frame, dets):
+            want = (np.zeros(10) if det.world_landmarks is None
+                    else betas_from_world_landmarks(model, det.world_landmarks.pose))
+            np.testing.assert_allclose(prediction.body.betas, want, atol=1e-6)

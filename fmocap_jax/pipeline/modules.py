@@ -22,7 +22,8 @@ The modules are pluggable (`NetworkRegressors.body_source` / `hand_source`, reco
 * `frankmocap_network`: FrankMocap's networks, where weights are given;
 * `mediapipe_landmarks`: **without weights but with MediaPipe's 3D landmarks** (`landmarks=True`,
   `--detector mediapipe`), the pose world landmarks give the body pose and the hand world landmarks
-  each hand's fingers and wrist orientation (`regressors.mediapipe`), the body camera fitted in
+  each hand's fingers and wrist orientation (`regressors.mediapipe`), the body's betas its bone
+  lengths (`integration.landmark_shape`), the body camera fitted in
   closed form to all confident body keypoints of that posed body (`landmark_body_prediction`);
   the bodies of a chunk are one batched call, its hands (of both sides) another
   (`landmark_hand_predictions`);
@@ -56,6 +57,7 @@ from ..geometry.rotation import axis_angle_to_matrix, matrix_to_axis_angle
 from ..body.hand_model import HandParams
 from ..integration.keypoints import KeypointSet
 from ..integration.kinematics import keypoints_3d
+from ..integration.landmark_shape import betas_from_world_landmarks
 from ..integration.wrist import wrist_global_to_local, wrist_local_to_global
 from ..regressors.preprocess import body_crop, hand_crop, unflip_left_hand_output
 from ..regressors.outputs import (BodyPrediction, HandPrediction, body_prediction_joints_image,
@@ -185,20 +187,20 @@ LANDMARK_MIN_CONFIDENCE = 0.5
 """Keypoints below this confidence do not place the camera of a landmark-posed body."""
 
 
-@functools.partial(jax.jit, static_argnums=2)
-def _landmark_bodies(model: SmplxModel, pose_world: jax.Array, ids: tuple[int, ...]) -> tuple[jax.Array, jax.Array]:
-    """The bodies of (P, 33, 4) pose world landmarks `(x, y, z, visibility)`: their (P, 24, 3, 3)
-    rotations (`regressors.mediapipe.body_rotmats_from_world_landmarks`) and the (P, N, 3)
-    camera-frame model keypoints `ids` of the bodies these pose (mean shape)."""
+@functools.partial(jax.jit, static_argnums=3)
+def _landmark_bodies(model: SmplxModel, pose_world: jax.Array, betas: jax.Array,
+                     ids: tuple[int, ...]) -> tuple[jax.Array, jax.Array]:
+    """The bodies of (P, 33, 4) pose world landmarks `(x, y, z, visibility)` and (P, 10) betas:
+    their (P, 24, 3, 3) rotations (`regressors.mediapipe.body_rotmats_from_world_landmarks`) and the
+    (P, N, 3) camera-frame model keypoints `ids` of the bodies these pose, of those shapes."""
 
-    def one(landmarks):
+    def one(landmarks, shape):
         rotmats = body_rotmats_from_world_landmarks(model, landmarks[:, :3], landmarks[:, 3])
-        body = BodyPrediction(rotmats=rotmats, betas=jnp.zeros(10, rotmats.dtype),
-                              camera=jnp.zeros(3, rotmats.dtype))
+        body = BodyPrediction(rotmats=rotmats, betas=shape, camera=jnp.zeros(3, rotmats.dtype))
         params = body_prediction_to_smplx(model, body)
         return rotmats, keypoints_3d(model, full_pose(model, params), shape_coefficients(params), ids)
 
-    return jax.vmap(one)(pose_world)
+    return jax.vmap(one)(pose_world, betas)
 
 
 def landmark_body_prediction(model: SmplxModel, detections: Sequence[Detection],
@@ -208,7 +210,10 @@ def landmark_body_prediction(model: SmplxModel, detections: Sequence[Detection],
     The pose: `regressors.mediapipe.body_rotmats_from_world_landmarks` of each person's pose world
     landmarks. The camera: `[s, tx, ty]` fitted in closed form (as `mean_body_prediction`, but to
     every body keypoint of confidence `LANDMARK_MIN_CONFIDENCE` or more, the arms and the face
-    included: the body is posed) in each person's body crop. Zero betas.
+    included: the body is posed) in each person's body crop. The shape: the betas whose bone
+    lengths, shoulder and hip widths and height match the world landmarks' where seen
+    (`integration.landmark_shape.betas_from_world_landmarks`); the fit's shape prior then holds the
+    person near them.
 
     Args:
       model: the body model.
@@ -225,14 +230,18 @@ def landmark_body_prediction(model: SmplxModel, detections: Sequence[Detection],
     poses = [np.asarray(d.world_landmarks.pose, np.float32) for d in detections]
     pose_world = np.zeros((batch_bucket(len(poses), BATCH_QUANTUM), *poses[0].shape), np.float32)  # few shapes
     pose_world[:len(poses)] = np.stack(poses)
+    betas = np.zeros((len(pose_world), 10), np.float32)
+    for i, pose in enumerate(poses):
+        shape = betas_from_world_landmarks(model, pose)
+        betas[i, :len(shape)] = shape
     with jax.enable_x64(False):
-        rotmats, points = _landmark_bodies(model, jax.device_put(pose_world), ids)
+        rotmats, points = _landmark_bodies(model, jax.device_put(pose_world), jax.device_put(betas), ids)
     rotmats, points = np.asarray(rotmats)[:len(detections)], np.asarray(points, np.float64)[:len(detections)]
     out = []
-    for det, crop, r, xyz in zip(detections, crops, rotmats, points):
+    for det, crop, r, xyz, shape in zip(detections, crops, rotmats, points, betas):
         kp = det.keypoints[rows].copy()
         kp[:, 2] = np.where(kp[:, 2] >= LANDMARK_MIN_CONFIDENCE, kp[:, 2], 0.0)
-        out.append(BodyPrediction(rotmats=r.astype(np.float32), betas=np.zeros(10, np.float32),
+        out.append(BodyPrediction(rotmats=r.astype(np.float32), betas=shape,
                                   camera=_fit_body_camera(xyz[:, :2], kp, crop).astype(np.float32)))
     return out
 
