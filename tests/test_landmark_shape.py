@@ -15,12 +15,19 @@ from fmocap_jax.integration.keypoints import MEDIAPIPE_HOLISTIC
 from fmocap_jax.integration.landmark_shape import (BODY_LENGTHS, _lengths_and_jacobian, _rest_points,
                                                    landmark_lengths, model_lengths)
 
+EXACT_NOISE_M = 0.005
+"""The length noise the exact pseudo landmarks are fitted with (MediaPipe's default, 3 cm, pulls
+unit-size betas back toward the mean by a third)."""
 LENGTH_TOLERANCE_M = 0.005
-"""Recovered lengths within half a centimetre of the truth's (measured at most 0.26 cm: the prior's
-pull on betas of unit size)."""
+"""With `EXACT_NOISE_M`: recovered lengths within half a centimetre of the truth's (measured at
+most 0.26 cm: the prior's pull on betas of unit size)."""
 IDENTIFIABLE_TOLERANCE = 0.35
-"""The betas' error along the directions the lengths see (the length Jacobian's singular vectors
-above 1 mm per unit: 5 of the 10), in units of beta (measured at most 0.12)."""
+"""With `EXACT_NOISE_M`: the betas' error along the directions the lengths see (the length
+Jacobian's singular vectors above 1 mm per unit: 5 of the 10), in units of beta (measured at most
+0.12)."""
+DEFAULT_LENGTH_TOLERANCE_M = 0.03
+"""With the default noise (`LENGTH_NOISE_M`, MediaPipe's): within 3 cm (measured at most 2.0 cm,
+6.3%), and closer to the truth than the mean shape."""
 
 
 @pytest.fixture(scope="module")
@@ -58,10 +65,14 @@ def test_recovered_betas_give_the_bodys_lengths(model):
         betas = rng.normal(size=10)
         world = _pseudo_landmarks(model, betas, trial)
         np.testing.assert_allclose(landmark_lengths(world).lengths, model_lengths(model, betas), atol=1e-5)
-        found = fj.betas_from_world_landmarks(model, world[:, :3], world[:, 3])
+        truth = model_lengths(model, betas)
+        found = fj.betas_from_world_landmarks(model, world[:, :3], world[:, 3], noise_m=EXACT_NOISE_M)
         assert found.shape == (10,) and found.dtype == np.float32
-        assert np.abs(model_lengths(model, found) - model_lengths(model, betas)).max() < LENGTH_TOLERANCE_M
+        assert np.abs(model_lengths(model, found) - truth).max() < LENGTH_TOLERANCE_M
         assert np.abs(seen @ (found - betas)).max() < IDENTIFIABLE_TOLERANCE
+        default = np.abs(model_lengths(model, fj.betas_from_world_landmarks(model, world)) - truth)
+        assert default.max() < DEFAULT_LENGTH_TOLERANCE_M
+        assert default.mean() < np.abs(model_lengths(model, np.zeros(10)) - truth).mean()
 
 
 def test_unseen_landmarks_measure_nothing(model):
@@ -74,8 +85,8 @@ def test_unseen_landmarks_measure_nothing(model):
     measured = landmark_lengths(legs_unseen)
     unseen = {n for n, _ in BODY_LENGTHS if "thigh" in n or "shin" in n or n == "height"}
     assert all((w == 0) == (n in unseen) for (n, _), w in zip(BODY_LENGTHS, measured.weights))
-    with_legs = fj.betas_from_world_landmarks(model, world)
-    without = fj.betas_from_world_landmarks(model, legs_unseen)
+    with_legs = fj.betas_from_world_landmarks(model, world, noise_m=EXACT_NOISE_M)
+    without = fj.betas_from_world_landmarks(model, legs_unseen, noise_m=EXACT_NOISE_M)
     assert abs(with_legs[2] - 2.0) < 0.5 and abs(without[2]) < 0.2  # unseen legs: their beta stays at the mean
     assert np.all(fj.betas_from_world_landmarks(model, np.c_[world[:, :3], np.zeros(33)]) == 0.0)
     nan = world.copy()

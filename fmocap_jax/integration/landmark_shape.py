@@ -8,7 +8,7 @@ the sides). `betas_from_world_landmarks` finds the first `num_betas` betas whose
 (`J_template + J_shapedirs beta`, the nose a vertex joint) has those lengths, where both ends of a
 length are seen:
 
-    minimise  sum_i  c_i ((L_i(beta) - m_i) / LENGTH_NOISE_M)^2  +  |beta|^2
+    minimise  sum_i  c_i ((L_i(beta) - m_i) / noise)^2  +  |beta|^2      (noise: `LENGTH_NOISE_M`)
 
 `m_i` the landmarks' length, `L_i` the model's, `c_i` the product of its ends' visibilities and
 of their keypoint-table weights (`keypoints.MEDIAPIPE_HOLISTIC`: the hips are approximate
@@ -37,10 +37,12 @@ from .keypoints import MEDIAPIPE_HOLISTIC
 __all__ = ["BODY_LENGTHS", "GAUSS_NEWTON_STEPS", "LENGTH_NOISE_M", "MIN_LANDMARK_VISIBILITY", "BodyLengths",
            "betas_from_world_landmarks", "landmark_lengths", "model_lengths"]
 
-LENGTH_NOISE_M = 0.005
-"""The length error, metres, that costs as much as one unit of a beta: half a centimetre, below what
-one unit of a beta that moves a bone changes it (the embedded model: 1.0-4.0 cm), so the seen
-lengths decide the betas they see and the prior keeps the rest at the mean."""
+LENGTH_NOISE_M = 0.03
+"""The error of a landmark length, metres (the cost of one unit of a beta): MediaPipe's left and
+right bones disagree by a median 4.8 cm on bus.jpg and zidane.jpg (upper arms, forearms and shins
+with both ends of visibility over 0.5, 7 pairs: 1.0-18.7 cm; a forearm pointing at the camera reads
+6 cm), so one length is off by about 4.8 / sqrt(2) = 3.4 cm. The betas then move only as far as
+several lengths agree (one unit of a beta changes a bone by 1.0-4.0 cm in the embedded model)."""
 GAUSS_NEWTON_STEPS = 8
 """Gauss-Newton steps from the mean shape (each length is the norm of an affine function of beta:
 nearly linear; measured converged to 1e-9 m in 4)."""
@@ -169,7 +171,7 @@ def model_lengths(model: SmplxModel, betas: np.ndarray) -> np.ndarray:
 
 
 def betas_from_world_landmarks(model: SmplxModel, world: np.ndarray, visibility: np.ndarray | None = None, *,
-                               num_betas: int = 10) -> np.ndarray:
+                               num_betas: int = 10, noise_m: float = LENGTH_NOISE_M) -> np.ndarray:
     """The betas whose rest-pose model matches the landmarks' lengths (see the module docstring).
 
     Args:
@@ -177,6 +179,8 @@ def betas_from_world_landmarks(model: SmplxModel, world: np.ndarray, visibility:
       world: (33, 3) or (33, 4) pose world landmarks, metres (MediaPipe's order and axes).
       visibility: (33,) in 0..1 (default: `world`'s fourth column, else all seen).
       num_betas: how many betas to fit (at most the model's).
+      noise_m: a length's error, metres (default `LENGTH_NOISE_M`, MediaPipe's; exact landmarks
+        take less, and the prior then pulls less).
     Returns:
       (num_betas,) float32 betas; zeros (the mean shape) where no length is seen.
     """
@@ -186,7 +190,7 @@ def betas_from_world_landmarks(model: SmplxModel, world: np.ndarray, visibility:
     betas = np.zeros(num_betas)
     if not np.any(measured.weights > 0):
         return betas.astype(np.float32)
-    w = measured.weights / LENGTH_NOISE_M ** 2
+    w = measured.weights / float(noise_m) ** 2
     for _ in range(GAUSS_NEWTON_STEPS):
         lengths, jac = _lengths_and_jacobian(rest, betas)
         normal = jac.T @ (w[:, None] * jac) + np.eye(num_betas)
