@@ -31,9 +31,9 @@ A hand no arm can take is nobody's (counted in `counts["unassigned"]`).
 Measured (t1.jpg of the insightface 0.7.3 package, 1280 x 886, six people round a card table, 7
 hands clearly visible; poses from `MediaPipeDetector`): the pose-wrist regions alone confirm 4-5 of
 the hands; this search finds all 7 (29 palm detections in 7 windows, poker chips among them, none
-confirmed) and gives 5 to their owners' arms; the standing man's hand on the table goes to the
-red-shirted man's left arm, whose pose wrist lies on it (a pose error no arm cost can see), and two
-hands are nobody's (the dark-haired woman's on the table: her pose has no arm there; the right
+confirmed) and gives 4 to their owners' arms; one to a wrong arm: the standing man's hand on the
+table goes to the red-shirted man's left arm, whose pose wrist lies on it (a pose error no arm cost
+can see); two hands are nobody's (the dark-haired woman's on the table: her pose has no arm there; the right
 woman's raised hand: her pose wrist lies at her elbow). On zidane.jpg and bus.jpg it gives the
 hands the pose-wrist regions give, to the same arms, and no others. Cost: all palm windows and ~3-4
 landmark calls per hand found (t1: 7 palm and 37 landmark calls against 10 landmark calls for the
