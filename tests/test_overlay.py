@@ -243,7 +243,8 @@ def _person(kset, confident: dict[str, tuple[float, float]], joints: dict[str, t
     """Keypoints (all unconfident but `confident`, placed there) and 127 joints (NaN but those of
     `joints`' keypoints)."""
     keypoints = np.zeros((kset.num_keypoints, 3))
-    keypoints[:, :2] = 100.0  # somewhere, unconfident
+    keypoints[:, :2] = 100.0  # somewhere, unconfident (below the threshold, not unseen: those are drawn hollow)
+    keypoints[:, 2] = 0.01
     joints_xy = np.full((127, 2), np.nan)
     for name, xy in confident.items():
         keypoints[kset.keypoint_names.index(name)] = (*xy, 0.9)
@@ -297,6 +298,33 @@ def test_draw_keypoints_dots_rings_residuals_and_bones(name):
     rows, cols = np.nonzero(changed)
     assert cols.min() >= 190 and cols.max() <= 432 and rows.min() >= 50 and rows.max() <= 200
     assert not changed[:, 260:405].any()  # between the two elbows' marks
+
+
+@pytest.mark.parametrize("name", SETS)
+def test_unseen_keypoints_are_drawn_hollow(name):
+    """Confidence 0 with a position (the detector's unseen mark): a hollow dot, no bone, no ring;
+    confidence 0 at the origin (OpenPose's "not detected"): nothing."""
+    kset = SETS[name]
+    left, _ = ELBOWS[name]
+    shoulder = SHOULDERS[name][0]
+    keypoints, joints_xy = _person(kset, {left: (200.5, 150.5), shoulder: (200.5, 60.5)},
+                                   {left: (240.5, 150.5), shoulder: (240.5, 60.5)})
+    keypoints[:, 2] = 0.0
+    keypoints[:, :2] = 0.0
+    keypoints[kset.keypoint_names.index(shoulder)] = (200.5, 60.5, 0.9)
+    keypoints[kset.keypoint_names.index(left), :2] = (200.5, 150.5)  # placed, unseen
+    image = _grey()
+    out = draw_keypoints(image, keypoints, joints_xy, kset)
+    warm = KEYPOINT_COLORS[("body", "left")]
+    np.testing.assert_array_equal(_pixel(out, (200.5, 150.5)), 60)  # hollow: the centre untouched
+    rows, cols = np.mgrid[:KP_SIZE[0], :KP_SIZE[1]]
+    distance = np.hypot(cols + 0.5 - 200.5, rows + 0.5 - 150.5)
+    near_colour = np.abs(out.astype(int) - warm).max(axis=2) < 40
+    assert near_colour[(distance > 2.5) & (distance < 3.5)].mean() > 0.5  # its outline, of its colour
+    assert not (out[130:170, 230:252] != 60).any()  # no ring at the unseen elbow's fitted joint (240, 150)
+    changed = (out != image).any(axis=2)
+    assert not changed[75:140].any()  # no bone from the shoulder to the unseen elbow
+    assert not changed[:5, :5].any()  # the origin's keypoints: nothing
 
 
 @pytest.mark.parametrize("name", SETS)

@@ -148,6 +148,8 @@ def test_summary_records_every_frame_and_the_fit(untrained_run, demo_clip):
         assert w > 0 and h > 0 and person["track_id"] == 0
         assert "body_mean_pose" in person["modules"] and "optimization" in person["modules"]
         assert person["reproj_px"] < person["reproj_px_init"]
+        seen = int((demo_clip.detections[frame["index"], :, 2] > 0).sum())
+        assert (person["keypoints_seen"], person["keypoints_total"]) == (seen, 67) and person["found_by"] == {}
         assert set(frame["timings_s"]) == {"decode", "detect", "regress", "integrate", "write"}
         assert frame["timings_s"]["write"] > 0
     assert set(report.seconds) == {"decode", "detect", "regress", "integrate", "write"}
@@ -157,6 +159,7 @@ def test_summary_records_every_frame_and_the_fit(untrained_run, demo_clip):
     track = read_track(out / "tracks" / "track_000.npz")
     np.testing.assert_array_equal(track["frame_index"], np.arange(NUM_FRAMES))
     assert track["joints_image"].shape == (NUM_FRAMES, 127, 2)
+    np.testing.assert_array_equal(track["seen"], demo_clip.detections[:, :, 2] > 0)  # (T, K) bool
     assert np.isfinite(track["reproj_px"]).all()
     # The recorded error is the fitted track's: recompute it from the track's joints and the detections.
     detected = demo_clip.detections[:, :, :2]

@@ -3,7 +3,8 @@
 * tracks: people linked across frames (`tracking.link_tracks`, deterministic, so a resumed run
   links the same tracks);
 * per track `tracks/track_{id:03d}.npz`: the motion over the track's frames (SMPL-X parameters,
-  body camera and crop, the 127 joints in image pixels), smoothed over time with the paper's
+  body camera and crop, the 127 joints in image pixels, the detections' keypoints and `seen`
+  (T, K) bool: which of them the detector saw, confidence > 0), smoothed over time with the paper's
   kernel when asked (`smooth_whole_body`, rotations on SO(3); a track's missing frames get zero weight);
 * `--export bvh`: `tracks/track_{id:03d}.bvh` (55 joints, the model's rest offsets, centimetres,
   y up); the weak-perspective camera has no depth, so the root moves in the image plane only,
@@ -347,7 +348,8 @@ def _write_tracks(out: Path, model: SmplxModel, records: list[FrameRecord], fact
         payload.update(frame_index=np.array([records[f].meta["index"] for f in frames]),
                        frame_name=np.array([records[f].meta["name"] for f in frames]),
                        joints_image=joints[..., :2].astype(np.float32), smoothed=np.array(bool(outputs.smooth)),
-                       keypoint_set=np.array(keypoint_set_name), fps=np.array(facts.frame_rate))
+                       keypoint_set=np.array(keypoint_set_name), fps=np.array(facts.frame_rate),
+                       seen=arrays["keypoints"][..., 2] > 0)
         _write_npz(path, payload)
         files = {"motion": path.name}
         written.append(path)

@@ -258,7 +258,12 @@ def draw_keypoints(
       and a thin line from the ring to the dot: the fit's residual at that keypoint (none when the
       dot lies inside the ring).
 
-    Keypoints below `min_confidence`, or with a non-finite (or absurd, beyond 1e6 px) position or
+    * each unseen keypoint (confidence exactly 0, the detector's mark for a point it placed but
+      did not see: legs behind a table) whose position is given (finite, not the origin, OpenPose's
+      "not detected") as a hollow dot of its colour, without bones, ring or residual (the fit gave
+      it no weight).
+
+    Other keypoints below `min_confidence`, or with a non-finite (or absurd, beyond 1e6 px) position or
     confidence, are skipped with their bones, rings and residuals; a non-finite joint skips only its
     ring and residual. Sizes follow the image: radii and widths scale with `min(H, W) / 720`
     (at least 1 px; hands' dots and rings a little smaller). Positions are in `render.py`'s image
@@ -316,6 +321,9 @@ def draw_keypoints(
         length, radius = float(np.hypot(*gap)), ring_r[bool(is_body[i])]
         if length > radius:
             cv2.line(out, _fixed(joint + gap * (radius / length)), _fixed(xy[i]), colors[i], residual_w, aa, _SHIFT)
+    placed = np.isfinite(keypoints).all(axis=1) & (np.abs(xy) < _FAR).all(axis=1) & (xy != 0.0).any(axis=1)
+    for i in np.flatnonzero(placed & (conf == 0.0)):
+        cv2.circle(out, _fixed(xy[i]), dot_r[bool(is_body[i])] << _SHIFT, colors[i], ring_w, aa, _SHIFT)
     for i in np.flatnonzero(valid):
         cv2.circle(out, _fixed(xy[i]), dot_r[bool(is_body[i])] << _SHIFT, colors[i], -1, aa, _SHIFT)
     for i, joint in fitted:

@@ -709,7 +709,8 @@ def fit_chunk(detected: DetectedChunk, model: SmplxModel, regressors, plan: RunP
                                   f"from its keypoints, over {POOR_FIT_SHARE:.0%} of its box height "
                                   "(summary.json flags every such person with poor_fit)", stacklevel=2)
                 poor_fits += 1
-            meta_people.append(_person_meta(det, pred, result, plan.mode, poor=poor, warm_start=warm_start))
+            meta_people.append(_person_meta(det, keypoints, pred, result, plan.mode, poor=poor,
+                                            warm_start=warm_start))
         meta = {"index": frame.index, "name": frame.name,
                 "image_size": None if frame.image is None else list(frame.image.shape[:2]),
                 "problem": detected.problems[f], "people_skipped": len(detections[f]) - len(per_frame[f]),
@@ -732,9 +733,11 @@ def _person_entry(det: Detection, keypoints: np.ndarray, pred: PersonPrediction,
     return entry
 
 
-def _person_meta(det: Detection, pred: PersonPrediction, result: IntegrationResult, mode: str, *, poor: bool,
-                 warm_start: bool) -> dict:
-    """One person's entry in a frame record's meta (and `summary.json`)."""
+def _person_meta(det: Detection, keypoints: np.ndarray, pred: PersonPrediction, result: IntegrationResult,
+                 mode: str, *, poor: bool, warm_start: bool) -> dict:
+    """One person's entry in a frame record's meta (and `summary.json`): with `keypoints_seen` /
+    `keypoints_total` (the record's (K, 3) `keypoints` of confidence > 0, and K) and `found_by`
+    (`Detection.found_by`: where the detector found the person and each hand)."""
     return {
         "bbox": _box_list(det.body_box),
         "poor_fit": poor,
@@ -744,6 +747,9 @@ def _person_meta(det: Detection, pred: PersonPrediction, result: IntegrationResu
         "reproj_px_init": None if result.reproj_px_init is None else round(result.reproj_px_init, 4),
         "warm_start": warm_start,
         "follows": det.follows,
+        "keypoints_seen": int(np.count_nonzero(np.asarray(keypoints)[:, 2] > 0)),
+        "keypoints_total": int(len(keypoints)),
+        "found_by": dict(det.found_by),
     }
 
 
