@@ -102,7 +102,7 @@ centre `PALM_SHIFT` box sides from the box centre towards the fingers (wrist -> 
 The palm box covers the palm, wrist to knuckles; the fingers reach about one palm length beyond the
 knuckles, so the whole hand's centre lies about half a box past the box centre, and the region has
 the hand at the scale of the landmark model's own regions (the figures of MediaPipe's published
-palm-to-hand rect transformation). Measured on the card-table photo's 15 confirmed palms: the hand
+palm-to-hand rect transformation). Measured on the card-table photo's 13 confirmed palms: the hand
 landmarks' box spans 0.34-0.65 of the region side (median 0.49), its centre 0.04-0.23 sides from
 the region's."""
 LANDMARK_ROI_SCALE = 2.2
