@@ -167,6 +167,38 @@ def ultralytics_photos(tmp_path_factory) -> dict[str, np.ndarray]:
                                    cv2.IMREAD_COLOR) for name in ("zidane", "bus")}
 
 
+INSIGHTFACE_SDIST = "insightface==0.7.3"
+"""A public source distribution that bundles a group photo (insightface/data/images/t1.jpg: six people
+round a card table, two standing behind it)."""
+
+
+@pytest.fixture(scope="session")
+def insightface_t1(tmp_path_factory) -> np.ndarray:
+    """t1.jpg (BGR, 1280 x 886) from the insightface sdist, downloaded once per session with
+    `pip download` (read with tarfile, never built or installed); skips where the registry cannot
+    be reached."""
+    import tarfile
+
+    import cv2
+
+    folder = tmp_path_factory.mktemp("insightface_sdist")
+    try:
+        done = subprocess.run([sys.executable, "-m", "pip", "download", "--no-deps", "--quiet", INSIGHTFACE_SDIST,
+                               "-d", str(folder)],
+                              capture_output=True, text=True, timeout=300)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        pytest.skip(f"pip download {INSIGHTFACE_SDIST} failed: {exc}")
+    archives = sorted(folder.glob("insightface-*.tar.gz"))
+    if not archives:
+        pytest.skip(f"pip download {INSIGHTFACE_SDIST} failed: {(done.stderr or done.stdout).strip()[-300:]}")
+    with tarfile.open(archives[0]) as sdist:
+        member = next((m for m in sdist.getmembers() if m.name.endswith("insightface/data/images/t1.jpg")), None)
+        if member is None:
+            pytest.skip(f"{archives[0].name} has no insightface/data/images/t1.jpg")
+        data = sdist.extractfile(member).read()
+    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+
+
 DURATIONS = Path(__file__).with_name("durations.json")
 """Seconds per test file (setup, call and teardown summed) as a whole `make test` measured them:
 `make durations` rewrites it (`pytest --store-durations` updates the files it ran)."""

@@ -18,6 +18,7 @@ from fmocap_jax.errors import FmocapError
 from fmocap_jax.integration.keypoints import MEDIAPIPE_HOLISTIC
 from fmocap_jax.pipeline import mediapipe_detector as mpd
 from fmocap_jax.pipeline import mediapipe_graphs as mpg
+from fmocap_jax.pipeline import person_search as ps
 from fmocap_jax.pipeline.detection import detection_from_keypoints
 
 pytestmark = pytest.mark.filterwarnings("ignore:SymbolDatabase.GetPrototype:UserWarning")
@@ -170,6 +171,65 @@ def test_pose_confidences_drop_invisible_and_outside_landmarks():
     np.testing.assert_array_equal(mpd.pose_confidences(pose, (100, 200, 3)), [0.9, 0, 0.9, 0, 0, 0, 0])
 
 
+def _face(x0, y0, side, score=0.9) -> ps.FaceBox:
+    eyes = [(x0 + 0.3 * side, y0 + 0.4 * side), (x0 + 0.7 * side, y0 + 0.4 * side)]
+    rest = [(x0 + 0.5 * side, y0 + 0.6 * side), (x0 + 0.5 * side, y0 + 0.8 * side), (x0, y0 + 0.5 * side),
+            (x0 + side, y0 + 0.5 * side)]
+    return ps.FaceBox(score, np.array([x0, y0, x0 + side, y0 + side], np.float64), np.array(eyes + rest))
+
+
+def _face_points(x, y, spread=10.0) -> np.ndarray:
+    """(11, 2) pose face points round a nose at (x, y)."""
+    offsets = np.array([[0, 0], [-1, -1], [-2, -1], [-3, -1], [1, -1], [2, -1], [3, -1], [-4, 0], [4, 0],
+                        [-1, 2], [1, 2]], np.float64)
+    return np.array([x, y]) + spread * offsets / 4
+
+
+def test_face_boxes_seen_in_several_windows_merge_into_the_most_confident():
+    faces = [_face(100, 100, 50, 0.7), _face(102, 98, 52, 0.9), _face(300, 100, 50, 0.6), _face(120, 110, 50, 0.8)]
+    merged = ps.merge_faces(faces)
+    assert [f.score for f in merged] == [0.9, 0.6]  # 0.7 and 0.8 overlap the 0.9 box by more than 0.3
+    assert ps.face_box_iou(faces[0].box, faces[2].box) == 0.0
+    assert ps.face_box_iou(faces[0].box, faces[0].box) == pytest.approx(1.0)
+
+
+def test_a_face_implies_a_body_region_below_it():
+    face = _face(100, 100, 40)
+    points, roi = ps.body_roi_from_face(face)
+    hip, top = points
+    np.testing.assert_allclose(hip, [120, 120 + ps.FACE_TO_HIP * 40])
+    np.testing.assert_allclose(hip - top, [0, ps.FACE_TO_RADIUS * 40])
+    assert roi == pytest.approx((120, 120 + ps.FACE_TO_HIP * 40, 2.5 * ps.FACE_TO_RADIUS * 40, 0.0))
+    # MediaPipe's own region rule on those alignment points gives the same square.
+    assert mpd.roi_from_points(hip, top) == pytest.approx(roi)
+    compact = ps.body_roi_from_face(face, *ps.FACE_BODIES[1])[1]
+    assert compact.size < roi.size and compact.cy < roi.cy
+
+
+def test_faces_and_people_match_one_to_one_by_the_face_points_in_the_box():
+    faces = [_face(100, 100, 50), _face(300, 100, 50)]
+    inside, neck, other = _face_points(125, 130), _face_points(125, 190), _face_points(320, 125)
+    assert ps.face_agrees(inside[ps.FACE_POINTS], faces[0].box)
+    assert not ps.face_agrees(neck[ps.FACE_POINTS], faces[0].box)  # face landmarks on the neck: below the box
+    assert ps.match_faces([p[ps.FACE_POINTS] for p in (inside, neck, other)], faces) == [0, None, 1]
+    # Two readings of one face: the one nearer the box's centre takes it, the other none.
+    assert ps.match_faces([_face_points(140, 140)[ps.FACE_POINTS], inside[ps.FACE_POINTS]], faces[:1]) == [None, 0]
+
+
+def test_mask_support_is_the_mask_within_the_square_round_each_point():
+    mask = np.zeros((100, 100), np.float32)
+    mask[40:60, 40:60] = 1.0
+    points = np.array([[50, 50], [65, 50], [75, 50], [-20, 50], [np.nan, 1]], np.float64)
+    np.testing.assert_array_equal(ps.mask_support(mask, points, 6), [1, 1, 0, 0, 0])
+    pose = np.zeros((33, 4))
+    pose[:, :2], pose[:, 3] = (50, 50), 0.9
+    pose[25:27, :2] = (50, 90)  # knees off the mask: unseen
+    pose[27, 3] = 0.2  # an invisible ankle on the mask: unseen
+    seen = mpd.seen_landmarks(pose, (100, 100, 3), mask, radius=100.0)
+    assert seen.sum() == 30 and not seen[[25, 26, 27]].any()
+    assert mpd.seen_landmarks(pose, (100, 100, 3), None, 100.0).sum() == 32  # no mask: visibility alone
+
+
 def test_video_filter_follows_constant_motion_without_lag():
     rng = np.random.default_rng(2)
     base = rng.uniform(0, 100, (33, 2))
@@ -270,6 +330,20 @@ def test_pixel_coordinates_follow_width_and_mirroring(detector, astronaut_bgr):
     # search's second pass (its region from the first pass's landmarks).
     mirrored = detector(np.ascontiguousarray(astronaut_bgr[:, ::-1]))[0].keypoints[0, :2]
     np.testing.assert_allclose(mirrored, [512 - nose[0], nose[1]], atol=14.0)
+
+
+def test_counts_say_what_was_proposed_and_why_people_were_left_out(detector, astronaut_bgr):
+    before = detector.counts
+    detector(astronaut_bgr)
+    after = detector.counts
+    assert set(after) == {"proposed_pose_detector", "proposed_face_detector", "proposed_edge_region",
+                          "proposed_followed", "confirmed", "rejected_no_landmarks", "rejected_duplicate",
+                          "rejected_face_disagreement", "rejected_narrow_at_edge", "people_rejected", "hands_dropped"}
+    gained = {key: after[key] - before[key] for key in after}
+    assert gained["proposed_pose_detector"] >= 1 and gained["confirmed"] == 1
+    proposed = sum(v for k, v in gained.items() if k.startswith("proposed_"))
+    decided = sum(v for k, v in gained.items() if k == "confirmed" or k.startswith("rejected_"))
+    assert proposed == decided  # every proposal ends confirmed or rejected for one reason
 
 
 def test_blank_image_has_no_person(detector):

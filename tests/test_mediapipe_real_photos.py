@@ -291,3 +291,65 @@ def test_no_phantoms_join_a_followed_video(ultralytics_photos, tmp_path):
     with mpd.MediaPipeDetector(static_image_mode=False) as video:
         counts = [len(video(frame.image)) for frame in open_source(tmp_path / "clip.mp4").frames()]
     assert counts == [2] * 32, counts
+
+
+T1_FACES = {"rachel": (60, 285, 98), "monica": (267, 174, 103), "ross": (460, 293, 117),
+            "chandler": (729, 357, 112), "tall_man": (881, 78, 123), "phoebe": (1120, 289, 108)}
+"""t1.jpg's six faces: full-range face detector boxes `(x, y, side)`, pixels (the first five on the
+whole image, Phoebe's in a search window). Ross, Chandler, Monica, the tall man and Phoebe have their
+laps hidden by the table (Monica's and the tall man's by the people in front of them too)."""
+
+
+@pytest.fixture(scope="module")
+def t1_people(detector, insightface_t1):
+    """t1.jpg's detections, by the name of the face box each nose lies in."""
+    people = detector(insightface_t1)
+    named = {}
+    for person in people:
+        x, y = person.keypoints[0, :2]
+        names = [n for n, (fx, fy, side) in T1_FACES.items() if fx <= x <= fx + side and fy <= y <= fy + side]
+        assert len(names) == 1, (x, y)
+        named[names[0]] = person
+    return people, named
+
+
+def test_t1_everyone_round_the_card_table(t1_people):
+    """Six people, each with the face points in its own face box: the tall man standing behind (missed
+    while only the pose detector proposed people) and Monica, whose pose face points lay on her neck
+    from the pose detector's region, both come from their faces."""
+    people, named = t1_people
+    assert len(people) == 6 and set(named) == set(T1_FACES)
+    _assert_distinct(people)
+    assert {p.found_by["person"] for p in people} <= {"pose_detector", "face_detector", "edge_region"}
+    for name, person in named.items():
+        x, y, side = T1_FACES[name]
+        face = person.keypoints[[0, 2, 5, 9, 10], :2]  # nose, eyes, mouth corners
+        assert (face >= [x, y]).all() and (face <= [x + side, y + side]).all(), name
+
+
+def test_t1_landmarks_off_the_persons_mask_are_unseen(t1_people):
+    """Seen = visible, in the image and on the person's own mask. Measured: both shoulders seen for
+    all but the tall man (his mask, from a region built from his face, also covers Phoebe and leaves
+    out his left side); the seated people's elbows and wrists on the table seen; Ross's knees
+    (behind the table's edge, off his mask) unseen, their x and y kept (Monica's, behind Ross, come
+    out unseen on their own, one of them on the edge of her mask)."""
+    _, named = t1_people
+    for name, person in named.items():
+        kp = person.keypoints
+        if name != "tall_man":
+            assert (kp[[11, 12], 2] > 0).all(), name
+        if name in ("rachel", "ross", "chandler", "phoebe"):
+            assert (kp[[13, 14, 15, 16], 2] > 0).all(), name
+    kp = named["ross"].keypoints
+    assert (kp[[25, 26], 2] == 0).all() and np.isfinite(kp[[25, 26], :2]).all() and (kp[[25, 26], :2] != 0).all()
+
+
+@pytest.mark.xfail(strict=True, reason="MediaPipe folds seated people's hidden knees onto their own visible arms "
+                   "(on their own mask: Chandler's at visibility 0.67 and 0.79), and the tall man's mask misses "
+                   "his left shoulder; the person masks cannot tell self-occlusion or who is in front")
+def test_t1_every_table_hidden_knee_unseen_and_every_shoulder_seen(t1_people):
+    _, named = t1_people
+    for name, person in named.items():
+        assert (person.keypoints[[11, 12], 2] > 0).all(), name
+        if name != "rachel":
+            assert (person.keypoints[[25, 26], 2] == 0).all(), name

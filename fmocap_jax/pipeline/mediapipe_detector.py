@@ -8,47 +8,76 @@ detection), and OpenCV's dnn cannot load the detector model (DENSIFY). The graph
 * `PoseDetectionCpu`: the BlazePose person detector, ALL its detections (after its own
   non-maximum suppression), each with its two alignment points (hip centre, top of the body's
   circle);
+* `FaceDetectionFullRangeCpu`: BlazeFace full range, face boxes with 6 keypoints;
 * `PoseLandmarkByRoiCpu`: the pose landmark model (model_complexity=1, "full") on a given rotated
-  square region of the full image. MediaPipe crops and rotates that region to 256 x 256 itself and
+  square region of the full image, with its presence score and its person mask (segmentation)
+  projected on the whole image. MediaPipe crops and rotates that region to 256 x 256 itself and
   projects the landmarks back to full-image coordinates, so no coordinate is mapped by hand (a
   region of a crop gives the same landmarks as the same region of the image, to 1e-4 px).
 
-Search (every image in static mode): the detector on the whole image (letterboxed by the graph to
-224 x 224) and, for images at least `2 * MIN_WINDOW` long, on squares of side min(short side,
-long side / 2) overlapping by half (`search_windows`: 7 windows on 1280 x 720 and 810 x 1080),
-where people too small for the whole image's 224 pixels are seen twice as large. Detections, most
-confident first: one whose alignment points are a found person's is skipped; otherwise the landmark
-model runs on its region (`roi_from_points`, MediaPipe's rule: 2.5 radii, turned upright), then once
-more on the region of those landmarks' own alignment points (as MediaPipe's tracking does; it
-repairs coarse regions from the small windows), and the result is a new person unless the median
-distance of its 33 landmarks to a found person's is below `SAME_PERSON` of its size (duplicates:
-the more confident detection, tried first, is kept).
+Search (every image in static mode; `person_search` holds its array functions). Windows: the whole
+image (letterboxed by the graphs) and, for images at least `2 * MIN_WINDOW` long, squares of side
+min(short side, long side / 2) overlapping by half (`search_windows`: 7 windows on 1280 x 720 and
+810 x 1080), where people too small for the whole image are seen twice as large. Proposals, each a
+region for the landmark model, in this order:
 
-Figures (measured here; the old route is legacy `Pose` + `Hands` on the whole image):
+1. the pose detector's detections in every window, most confident first (`roi_from_points`,
+   MediaPipe's rule: 2.5 radii, turned upright); one whose alignment points are a found person's
+   is not run (counted a duplicate);
+2. the face detector's faces in every window (`merge_faces`; score `FACE_MIN_SCORE`) that no
+   person found so far explains (`match_faces`: its pose face points in the box, one to one),
+   each with the body region its face implies (`body_roi_from_face`: the face-to-alignment-points
+   geometry measured on the people found, `FACE_BODIES` in turn); kept only where a reading's face
+   points lie in that face box (a face proposal that reads someone else is a face disagreement);
+3. the `edge_regions` (with no score bar: video re-searches skip them while people are followed),
+   for people cut through the face by an edge, whom the face-keyed detectors never propose
+   (bus.jpg's man walking out on the right).
 
-| photo | old route | this route | seconds per photo, 2 cores, wall (two lanes) |
+Each is confirmed by the landmark model: its presence must reach `MIN_PRESENCE` (else: no
+landmarks); it runs once more from its reading's own alignment points (as MediaPipe's tracking
+does). A reading of the same person as one found (`_same_person`: the median distance of the 33
+landmarks, or of the face's, is small against its size) is a duplicate; of the two the reading a
+face box agrees with is kept, else the first. Then a new person is rejected where its face
+disagrees with the face detector (`_face_disagrees`: no face box holds its face points and its nose
+lies on the mask of another person whose face a box holds, the landmark model reading a second body
+off someone's chest or belt; or it came from an edge region with its whole face in the frame), or
+where an edge region's person is narrower than `EDGE_MIN_WIDTH` of the image (grace_hopper's flag).
+`counts` keeps the proposals per source, the confirmed people and the rejections per reason;
+`Detection.found_by["person"]` says which source found each person (`followed` in video).
+
+Seen landmarks: a pose landmark is seen where its visibility is at least `MIN_VISIBILITY`, it lies
+at most `IMAGE_MARGIN` outside the image, and the person's own mask reaches it (`seen_landmarks`:
+the mask's largest value within `MASK_SAMPLE` body radii at least `MASK_THRESHOLD`). Unseen
+landmarks get confidence 0 (x and y kept: the fit never sees them); seen ones carry their
+visibility. A person with fewer than `MIN_CONFIDENT_LANDMARKS` seen pose landmarks is not returned
+(counted in `people_rejected`). Who is in front of whom is not used: MediaPipe's z is relative to
+each person's own hips (not comparable between people), and where two people overlap their masks
+often both cover the overlap (t1.jpg's tall man's mask covers Phoebe in front of him). Measured
+on t1.jpg (1280 x 886, six people round a card table): visibility is 0.99-1.0 for the hips the
+table hides and 0.28-0.82 for the knees; the masks leave out the table, so landmarks off the person
+(Ross's and Monica's knees) come out unseen, but MediaPipe puts seated people's
+hidden hips and knees on their own visible arms and torso (Chandler's knees on his forearms, at
+visibility 0.67 and 0.79), which the mask cannot tell from seen ones; the tall man's mask (from
+the region his face implies) leaves out his left shoulder.
+
+Figures (measured here; the old route is legacy `Pose` + `Hands` on the whole image; seconds:
+MediaPipe only, the faster of two calls after a first, 2 cores shared with other work, wall, two
+lanes, before / after the face proposals and masks, measured in one run):
+
+| photo | old route | this route | seconds per photo |
 |---|---|---|---|
-| zidane.jpg 1280 x 720, two men | none at 0.5 | 2 (noses x 612, 991) | 0.63 |
-| bus.jpg 810 x 1080 | 1 | 3 (the two whole men in front, the man cut by the right edge) | 0.71 |
-| astronaut 512 x 512 | 1 | 1 | 0.31 |
-| grace_hopper 512 x 600 | 1 | 1 | 0.32 |
-| coffee | 0 | 0 | 0.22 |
+| zidane.jpg 1280 x 720, two men | none at 0.5 | 2 (noses x 612, 991) | 0.89 / 0.92 |
+| bus.jpg 810 x 1080 | 1 | 3 (the two whole men in front, the man cut by the right edge) | 0.95 / 1.15 |
+| astronaut 512 x 512 | 1 | 1 | 0.43 / 0.56 |
+| grace_hopper 512 x 600 | 1 | 1 | 0.51 / 0.43 |
+| t1.jpg 1280 x 886, six people | - | 6 (5 before the face proposals: the tall man standing behind missed) | 1.68 / 2.16 |
 
 Per call (CPU): detector ~0.03 s a window, landmark model ~0.04 s, hand landmark model ~0.015 s a
 hand (MediaPipe Hands on a person's region, palm detection included, took ~0.17 s).
-People cut through the face by an edge: the BlazePose detector keys on the face (it scores bus.jpg's
-man walking out on the right 0.28 in one window only), so a search (still images, or video while
-nobody is followed) also runs the landmark model on regions centred on the left and right edges
-(`edge_regions`); a person found there must span `EDGE_MIN_WIDTH` of the width. bus.jpg's fourth
-person, a sliver at the left edge, is not found. Where two people overlap (zidane.jpg's pointing
-arm) the landmark model may put one person's wrist on the other's arm.
+bus.jpg's fourth person, a sliver at the left edge, is not found. Where two people overlap
+(zidane.jpg's pointing arm) the landmark model may put one person's wrist on the other's arm.
 `min_detection_confidence` defaults to 0.3 (`DEFAULT_DETECTION_CONFIDENCE`): zidane's man on the
 right scores 0.38 on the whole image, 0.5-0.7 in windows.
-
-Confidence: pose landmarks with visibility below `MIN_VISIBILITY` or farther than `IMAGE_MARGIN`
-outside the image get confidence 0 (the fit never sees them); others carry their visibility. A
-person with fewer than `MIN_CONFIDENT_LANDMARKS` confident pose landmarks is not returned
-(counted in `people_rejected`).
 
 Hands, per person: MediaPipe's hand landmark graph (`HandLandmarkCpu`, the model of Hands without
 its palm detector) on each hand's region from the pose landmarks (`hand_roi_from_pose`: wrist,
@@ -98,6 +127,7 @@ Inputs: (H, W, 3) BGR, (H, W, 4) BGRA or (H, W) grayscale images, uint8 or uint1
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import math
 from collections.abc import Sequence
@@ -108,6 +138,8 @@ from ..body.skeleton import HAND_ORDER
 from ..integration.keypoints import MEDIAPIPE_HOLISTIC
 from .detection import Detection, WorldLandmarks, detection_from_keypoints
 from .mediapipe_graphs import MediaPipeGraphs, Roi, as_bgr_uint8, is_native_noise, quiet_native_stderr
+from .person_search import (FACE_BODIES, FACE_MIN_SCORE, FACE_POINTS, FACE_TO_RADIUS, MASK_SAMPLE, MASK_THRESHOLD,
+                            FaceBox, body_roi_from_face, face_agrees, in_box, mask_support, match_faces, merge_faces)
 
 __all__ = [
     "DEFAULT_DETECTION_CONFIDENCE",
@@ -123,6 +155,7 @@ __all__ = [
     "pose_confidences",
     "roi_from_points",
     "search_windows",
+    "seen_landmarks",
     "unmirrored_side",
 ]
 
@@ -147,19 +180,14 @@ IMAGE_MARGIN = 0.02
 """Pose and hand landmarks farther outside the image than this fraction of its width / height
 get confidence 0."""
 MIN_CONFIDENT_LANDMARKS = 6
-"""Confident pose landmarks a person needs to be returned (fewer: counted in `people_rejected`)."""
+"""Seen pose landmarks (`seen_landmarks`) a person needs to be returned (fewer: counted in `people_rejected`)."""
+PERSON_SOURCES = ("pose_detector", "face_detector", "edge_region", "followed")
+"""Where a person is proposed (`Detection.found_by["person"]`)."""
 MIN_PRESENCE = 0.5
 """The pose landmark model's presence score a person (found or tracked) needs (MediaPipe's default
 `min_tracking_confidence`)."""
 MIN_WINDOW = 320
 """The search's windows are at least this many pixels across (smaller images: the whole image only)."""
-TORSO_MARGIN = 0.25
-"""The torso reaches this many shoulder widths beyond each shoulder's side (the arms)."""
-PHANTOM_SIZE = 1.0 / 3.0
-"""A person this much smaller than one found already, with its face inside that one's landmarks'
-extent, is taken for a phantom of the larger body."""
-TORSO_DEPTH = 1.5
-"""Where a hip is unseen, the torso reaches this many shoulder widths below the shoulder."""
 SAME_FACE = 0.12
 """Two results are one person when their face landmarks' median distance is below this share of
 the size (see `_same_person`)."""
@@ -178,7 +206,6 @@ HAND_ROI_SHIFT = 0.9
 """The hand region from the pose: side and centre (`hand_roi_from_pose`), measured on bus.jpg and
 zidane.jpg (the hand landmark model finds the hands it found on Hands' whole-person regions)."""
 """A person's hand search region: the square on its pose landmarks' box, this much larger."""
-_FILL = 0  # the padding of square crops: black, as MediaPipe's own letterboxing
 
 
 def unmirrored_side(label: str) -> str:
@@ -294,10 +321,11 @@ def search_windows(height: int, width: int) -> list[tuple[int, int, int, int]]:
 EDGE_REGIONS = ((0.45, 0.6), (0.6, 0.45), (0.45, 0.45), (0.6, 0.6))
 """`edge_regions`: (centre height, side) as shares of the image height, for the regions centred on
 the left and right edges."""
+
 EDGE_MIN_WIDTH = 0.125
-"""A person found in an edge region needs its confident landmarks to span at least this share of
-the image width (grace_hopper.jpg's dark left margin gave a 25-pixel "person"; bus.jpg's man cut by
-the right edge spans 128 of 810)."""
+"""A person found in an edge region needs its seen landmarks to span at least this share of the
+image width (grace_hopper.jpg's flag at the left edge gave a 25-pixel "person" with its face cut by
+the edge; bus.jpg's man cut by the right edge spans 128 of 810)."""
 
 
 def edge_regions(height: int, width: int) -> list[Roi]:
@@ -334,6 +362,9 @@ class _Person:
     aux: np.ndarray  # (2, 2) the alignment points (hip centre, top of the body circle), pixels
     velocity: np.ndarray | None = None  # video mode: (35, 2) pixels per frame of pose and aux points
     follows: int | None = None  # video mode: the id of the person followed (`Detection.follows`)
+    mask: np.ndarray | None = None  # (H, W) float32 person probability (the landmark model's segmentation)
+    source: str = "pose_detector"  # what proposed the person (`Detection.found_by["person"]`)
+    narrow: bool = False  # an edge region's person narrower than `EDGE_MIN_WIDTH` (rejected)
 
     @property
     def radius(self) -> float:
@@ -357,7 +388,7 @@ def _smoothed(new: _Person, previous: _Person) -> _Person:
     pose[:, :2] = points[:NUM_POSE_LANDMARKS]
     pose[:, 3] = previous.pose[:, 3] + SMOOTH_VISIBILITY * (new.pose[:, 3] - previous.pose[:, 3])
     return _Person(new.score, pose, new.world, points[NUM_POSE_LANDMARKS:],
-                   velocity + SMOOTH_VELOCITY * residual, previous.follows)
+                   velocity + SMOOTH_VELOCITY * residual, previous.follows, new.mask, "followed")
 
 
 def _same_person(a: _Person, b: _Person) -> bool:
@@ -369,65 +400,64 @@ def _same_person(a: _Person, b: _Person) -> bool:
     return bool(np.median(gaps) < SAME_PERSON * size or np.median(gaps[:11]) < SAME_FACE * size)
 
 
-def _torso(person: _Person) -> np.ndarray | None:
-    """(4, 2) pixels: the person's torso quadrilateral (shoulders, then hips, each at least
-    `TORSO_DEPTH` shoulder widths below its shoulder; where a hip is unseen, that point), or None
-    without both shoulders."""
-    pose = person.pose
-    shoulders = pose[[11, 12]]
-    if (shoulders[:, 3] < MIN_VISIBILITY).any():
-        return None
-    width = float(np.linalg.norm(shoulders[0, :2] - shoulders[1, :2]))
-    below = shoulders[:, :2] + np.array([0.0, TORSO_DEPTH * width])
-    hips = np.where((pose[[23, 24], 3] >= MIN_VISIBILITY)[:, None], pose[[23, 24], :2], below)
-    hips[:, 1] = np.maximum(hips[:, 1], below[:, 1])  # at least that deep (the hips of a bent person)
-    quad = np.array([shoulders[0, :2], shoulders[1, :2], hips[1], hips[0]])
-    centre = quad.mean(axis=0)
-    across = (shoulders[0, :2] - shoulders[1, :2]) / max(width, 1e-6)  # widened by TORSO_MARGIN a side
-    side = np.sign((quad - centre) @ across)[:, None]
-    return quad + TORSO_MARGIN * width * side * across
+def _has_face(person: _Person, faces: Sequence[FaceBox]) -> bool:
+    """Whether a face box holds all the person's pose face points."""
+    return any(face_agrees(person.pose[FACE_POINTS], face.box) for face in faces)
 
 
-def _phantom(person: _Person, found: Sequence[_Person]) -> bool:
-    """Whether the person's nose lies on the torso of a person found already, or it is a much
-    smaller person inside that one's extent: a phantom the landmark model makes of a body's chest
-    (a suit's badge read as a face, upside-down people at its belt: measured on the astronaut
-    scaled to 640 x 480), or a person upside down (its nose below its hips). A real person's face is
-    not seen through someone else's chest."""
-    nose = person.pose[0, :2].astype(np.float32)
-    if nose[1] > person.pose[[23, 24], 1].mean():
-        return True  # head below the hips: upside down, a reading of another body's legs or belt
-    for other in found:
-        torso = _torso(other)
-        if torso is not None and cv2_point_in_polygon(torso, nose):
-            return True
-        (x0, y0), (x1, y1) = other.pose[:, :2].min(axis=0), other.pose[:, :2].max(axis=0)
-        if person.radius < PHANTOM_SIZE * other.radius and x0 <= nose[0] <= x1 and y0 <= nose[1] <= y1:
-            return True  # a small person inside a large one's extent
-    return False
+def _same_face_box(a: _Person, b: _Person, faces: Sequence[FaceBox]) -> bool:
+    """Whether one face box holds both readings' face points."""
+    return any(face_agrees(a.pose[FACE_POINTS], f.box) and face_agrees(b.pose[FACE_POINTS], f.box) for f in faces)
 
 
-def cv2_point_in_polygon(polygon: np.ndarray, point: np.ndarray) -> bool:
-    """Whether `point` (2,) lies inside the (N, 2) polygon (pixels)."""
-    import cv2
+def _face_disagrees(person: _Person, found: Sequence[_Person], faces: Sequence[FaceBox], image_shape) -> bool:
+    """Whether the person's face disagrees with the face detector: no face box holds its face points
+    (`FACE_POINTS`), and either some of them lie in the face box of another person (part of its
+    face is someone else's), or its nose lies on the mask of another person whose face a face box
+    holds (the landmark model's reading of that person's chest, belt or arm as a second body), or
+    its face is in the frame (`_face_in_frame`: a face turned away or cut by the frame is never held
+    against it) and no detector saw a face there (the person came from an edge region, not from the
+    pose detector, whose detections key on faces too)."""
+    if _has_face(person, faces):
+        return False
+    held = [f for f in faces if any(other is not person and face_agrees(other.pose[FACE_POINTS], f.box)
+                                    for other in found)]
+    if any(in_box(person.pose[FACE_POINTS], f.box).any() for f in held):
+        return True  # part of its face is another person's face
+    nose = person.pose[:1, :2]
+    if any(other is not person and other.mask is not None and _has_face(other, faces)
+           and mask_support(other.mask, nose, MASK_SAMPLE * other.radius)[0] >= MASK_THRESHOLD for other in found):
+        return True
+    return person.source != "pose_detector" and _face_in_frame(person.pose, person.radius, image_shape)
 
-    return cv2.pointPolygonTest(polygon.astype(np.float32).reshape(-1, 1, 2), (float(point[0]), float(point[1])),
-                                False) > 0
+
+def _face_in_frame(pose_px: np.ndarray, radius: float, image_shape) -> bool:
+    """Whether a face box could hold the person's face: its `FACE_POINTS` are all visible and lie at
+    least half a face size inside the image (the face size from the body circle's `radius`,
+    pixels, and the measured `FACE_TO_RADIUS`; ear-to-ear distances shrink in profile)."""
+    face = pose_px[FACE_POINTS]
+    if (face[:, -1] < MIN_VISIBILITY).any():
+        return False
+    half = 0.5 * radius / FACE_TO_RADIUS
+    height, width = image_shape[:2]
+    return bool((face[:, 0] >= half).all() and (face[:, 0] <= width - half).all()
+                and (face[:, 1] >= half).all() and (face[:, 1] <= height - half).all())
+
+
+def seen_landmarks(pose_px: np.ndarray, image_shape, mask: np.ndarray | None, radius: float) -> np.ndarray:
+    """(33,) bool: the pose landmarks `(x, y, ..., visibility)` (pixels) that are seen: confident
+    (`pose_confidences`) and, where the person's mask ((H, W) person probability) is given, on
+    it (`mask_support` over `MASK_SAMPLE * radius` pixels at least `MASK_THRESHOLD`; `radius`: the
+    body circle's, pixels)."""
+    seen = pose_confidences(pose_px, image_shape) > 0
+    if mask is not None:
+        seen &= mask_support(mask, pose_px, MASK_SAMPLE * radius) >= MASK_THRESHOLD
+    return seen
 
 
 def _explained(top: np.ndarray, found: Sequence[_Person]) -> bool:
     """Whether a detection's alignment points (hip centre, top) are those of a person found already."""
     return any(np.linalg.norm(top - p.aux, axis=1).max() < SAME_PERSON * max(p.radius, 1.0) for p in found)
-
-
-def _square_crop(rgb: np.ndarray, x0: int, y0: int, side: int) -> np.ndarray:
-    """The (side, side, 3) square of `rgb` at top-left (x0, y0), parts outside the image black."""
-    height, width = rgb.shape[:2]
-    canvas = np.full((side, side, 3), _FILL, np.uint8)
-    ix0, iy0, ix1, iy1 = max(x0, 0), max(y0, 0), min(x0 + side, width), min(y0 + side, height)
-    if ix1 > ix0 and iy1 > iy0:
-        canvas[iy0 - y0:iy1 - y0, ix0 - x0:ix1 - x0] = rgb[iy0:iy1, ix0:ix1]
-    return canvas
 
 
 def hand_roi_from_pose(pose_px: np.ndarray, side: int) -> Roi | None:
@@ -464,7 +494,7 @@ class MediaPipeDetector:
       min_hand_confidence: the hand landmark model's presence threshold, 0..1.
     Attributes:
       hands_dropped: hands found in people's regions but given to nobody (`assign_hands`), so far.
-      people_rejected: people found with fewer than `MIN_CONFIDENT_LANDMARKS` confident pose
+      people_rejected: people found with fewer than `MIN_CONFIDENT_LANDMARKS` seen pose
         landmarks, not returned, so far.
     Raises:
       FmocapError: mediapipe (the `detect` extra) cannot be imported or lacks `mp.solutions`.
@@ -478,12 +508,13 @@ class MediaPipeDetector:
         if redetect_every < 1:
             raise ValueError(f"redetect_every must be at least 1, got {redetect_every}")
         self._graphs = MediaPipeGraphs({"pose_detector": min_detection_confidence, "pose_landmarks": MIN_PRESENCE,
-                                        "hand_landmarks": min_hand_confidence})
+                                        "hand_landmarks": min_hand_confidence, "face_detector": FACE_MIN_SCORE})
         self.static_image_mode = bool(static_image_mode)
         self.max_people = max_people
         self.redetect_every = int(redetect_every)
         self.hands_dropped = 0
         self.people_rejected = 0
+        self._counts: collections.Counter[str] = collections.Counter()
         self._tracks: list[_Person] = []
         self._track_shape: tuple[int, ...] | None = None
         self._since_search = 0
@@ -491,21 +522,33 @@ class MediaPipeDetector:
 
     # --- the stages -----------------------------------------------------------------------------
 
-    def _detections(self, rgb: np.ndarray, window, lane: int = 0) -> list[tuple[float, np.ndarray]]:
-        """BlazePose detections in one window: (score, (2, 2) hip centre and body-circle top, pixels)."""
+    def _detections(self, rgb: np.ndarray, window,
+                    lane: int = 0) -> tuple[list[tuple[float, np.ndarray]], list[FaceBox]]:
+        """One window's BlazePose detections ((score, (2, 2) hip centre and body-circle top, pixels))
+        and its BlazeFace full-range faces scoring at least `FACE_MIN_SCORE` (pixels)."""
         x0, y0, x1, y1 = window
         crop = rgb if (x0, y0, x1, y1) == (0, 0, rgb.shape[1], rgb.shape[0]) else \
             np.ascontiguousarray(rgb[y0:y1, x0:x1])
-        found = []
+        origin, extent = np.array([x0, y0], np.float64), np.array([x1 - x0, y1 - y0], np.float64)
+        poses, faces = [], []
         for detection in self._graphs.process("pose_detector", crop, lane=lane).detections or ():
             points = detection.location_data.relative_keypoints
-            top = np.array([(x0 + points[i].x * (x1 - x0), y0 + points[i].y * (y1 - y0)) for i in (0, 1)])
-            found.append((float(detection.score[0]), top))
-        return found
+            top = origin + np.array([(points[i].x, points[i].y) for i in (0, 1)]) * extent
+            poses.append((float(detection.score[0]), top))
+        for detection in self._graphs.process("face_detector", crop, lane=lane).detections or ():
+            if detection.score[0] < FACE_MIN_SCORE:
+                continue
+            box = detection.location_data.relative_bounding_box
+            corners = origin + np.array([(box.xmin, box.ymin), (box.xmin + box.width, box.ymin + box.height)]) * extent
+            points = origin + np.array([(p.x, p.y) for p in detection.location_data.relative_keypoints]) * extent
+            faces.append(FaceBox(float(detection.score[0]), corners.reshape(4), points))
+        return poses, faces
 
-    def _landmarks(self, rgb: np.ndarray, roi: Roi, score: float, lane: int = 0) -> _Person | None:
+    def _landmarks(self, rgb: np.ndarray, roi: Roi, score: float, lane: int = 0,
+                   source: str = "pose_detector") -> _Person | None:
         """The pose landmark model on one region of the full image (MediaPipe crops and rotates it to
-        256 x 256 and projects the landmarks back to the image), or None (nobody there)."""
+        256 x 256 and projects the landmarks and the person mask back to the image), or None (nobody
+        there: presence below `MIN_PRESENCE`)."""
         if not roi.size > 1.0:
             return None
         result = self._graphs.process("pose_landmarks", rgb, roi, lane)
@@ -517,40 +560,100 @@ class MediaPipeDetector:
         aux = np.array([(p.x * width, p.y * height) for p in result.auxiliary_landmarks.landmark][:2])
         if pose.shape != (NUM_POSE_LANDMARKS, 4) or not np.isfinite(pose[:, :2]).all():
             return None
-        return _Person(score, pose, world, aux)
+        mask = result.segmentation_mask
+        mask = None if mask is None else np.asarray(mask, np.float32).reshape(height, width)
+        return _Person(score, pose, world, aux, mask=mask, source=source)
+
+    def _confirm(self, rgb: np.ndarray, proposals: Sequence[tuple[Roi, float, str]], found: list[_Person],
+                 faces: Sequence[FaceBox]) -> None:
+        """Each proposal (region, score, source), in turn, through the landmark model twice (from the
+        region, then from its own alignment points, as MediaPipe's tracking does), then `_add`ed."""
+        firsts = self._graphs.on_two_lanes(
+            lambda proposal, lane: self._landmarks(rgb, proposal[0], proposal[1], lane, proposal[2]), proposals)
+        for (_, score, source), person in zip(proposals, firsts):
+            self._counts[f"proposed_{source}"] += 1
+            if person is not None and not any(_same_person(person, p) for p in found):
+                person = self._landmarks(rgb, person.roi(), score, source=source) or person
+            if person is None:
+                self._counts["rejected_no_landmarks"] += 1
+            else:
+                self._add(person, found, faces, rgb.shape)
+
+    def _from_face(self, rgb: np.ndarray, face: FaceBox, lane: int = 0) -> tuple[_Person | None, bool]:
+        """The person whose face `face` is: the landmark model on each of the face's body regions
+        (`body_roi_from_face`, `FACE_BODIES` in turn), then on its reading's own region; the first
+        reading (the second pass before the first) that agrees with the face (`face_agrees`).
+        Returns (that person or None, whether the model found anybody at all)."""
+        anybody = False
+        for to_hip, to_radius in FACE_BODIES:
+            first = self._landmarks(rgb, body_roi_from_face(face, to_hip, to_radius)[1], face.score, lane,
+                                    "face_detector")
+            if first is None:
+                continue
+            anybody = True
+            second = self._landmarks(rgb, first.roi(), face.score, lane, "face_detector")
+            for person in (second, first):
+                if person is not None and face_agrees(person.pose[FACE_POINTS], face.box):
+                    return person, True
+        return None, anybody
+
+    def _add(self, person: _Person, found: list[_Person], faces: Sequence[FaceBox], image_shape) -> None:
+        """Append `person` to `found` unless it is a found person again (`_same_person`, or both
+        readings' face points in one face box: one face is one person); of the two, the one whose
+        face a face box holds is kept, else the first (the more confident proposal)."""
+        same = [i for i, p in enumerate(found) if _same_person(person, p) or _same_face_box(person, p, faces)]
+        if not same:
+            found.append(person)
+            self._counts["confirmed"] += 1
+            return
+        self._counts["rejected_duplicate"] += 1
+        i = same[0]
+        if _has_face(person, faces) and not _has_face(found[i], faces) and found[i].source != "followed":
+            found[i] = person  # the reading its face agrees with replaces the other
 
     def _search(self, rgb: np.ndarray, found: Sequence[_Person] = (), min_score: float = 0.0) -> list[_Person]:
-        """Everyone in the image besides `found`: the detector on every `search_windows` window, the
-        detections scoring at least `min_score` tried most confident first, each not explained by a
-        person found already run through the landmark model twice (from the detection's region,
-        then from its landmarks'); then, with no `min_score`, the `edge_regions` (score 0)."""
+        """Everyone in the image besides `found` (module docstring): proposals from the pose detector
+        and the face detector on every `search_windows` window and (with no `min_score`) from the
+        `edge_regions`, confirmed by the landmark model (`_confirm`); then the people whose face
+        disagrees with the face detector are left out (`_face_disagrees`)."""
         found = list(found)
         known = len(found)
-        candidates = [d for found_in in self._graphs.on_two_lanes(lambda window, lane: self._detections(rgb, window, lane),
-                                                            search_windows(*rgb.shape[:2])) for d in found_in]
-        for score, top in sorted(candidates, key=lambda d: -d[0]):
-            if score < min_score or _explained(top, found):
+        height, width = rgb.shape[:2]
+        per_window = self._graphs.on_two_lanes(lambda window, lane: self._detections(rgb, window, lane),
+                                               search_windows(height, width))
+        faces = merge_faces([f for _, window_faces in per_window for f in window_faces
+                             if f.score >= max(min_score, FACE_MIN_SCORE)])
+        poses = sorted((d for window_poses, _ in per_window for d in window_poses), key=lambda d: -d[0])
+        for score, top in poses:  # one at a time: each is skipped where a person found explains it
+            if score < min_score:
                 continue
-            self._add_person(rgb, self._landmarks(rgb, roi_from_points(top[0], top[1]), score), found)
+            if _explained(top, found):
+                self._counts["proposed_pose_detector"] += 1
+                self._counts["rejected_duplicate"] += 1
+                continue
+            self._confirm(rgb, [(roi_from_points(top[0], top[1]), score, "pose_detector")], found, faces)
+        matched = set(match_faces([p.pose[FACE_POINTS] for p in found], faces))
+        unexplained = [face for j, face in enumerate(faces) if j not in matched]
+        for person, anybody in self._graphs.on_two_lanes(lambda face, lane: self._from_face(rgb, face, lane),
+                                                          unexplained):
+            self._counts["proposed_face_detector"] += 1
+            if person is not None:
+                self._add(person, found, faces, rgb.shape)
+            else:
+                self._counts["rejected_face_disagreement" if anybody else "rejected_no_landmarks"] += 1
         if min_score <= 0.0:  # people cut through the face by the edge (no detection score to pass a bar)
-            height, width = rgb.shape[:2]
-            at_edges = self._graphs.on_two_lanes(lambda roi, lane: self._landmarks(rgb, roi, 0.0, lane),
-                                          edge_regions(height, width))
-            for person in at_edges:
-                if person is not None:
-                    seen = person.pose[pose_confidences(person.pose, rgb.shape) > 0, 0]
-                    if seen.size and np.ptp(seen) >= EDGE_MIN_WIDTH * width:
-                        self._add_person(rgb, person, found)
-        return found[known:]
-
-    def _add_person(self, rgb: np.ndarray, person: _Person | None, found: list[_Person]) -> None:
-        """Append `person` (a first landmark result) to `found` unless it is one of them; it is run
-        again from its own landmarks' region first, and must then not be a `_phantom`."""
-        if person is None or any(_same_person(person, p) for p in found):
-            return
-        person = self._landmarks(rgb, person.roi(), person.score) or person
-        if not any(_same_person(person, p) for p in found) and not _phantom(person, found):
-            found.append(person)
+            self._confirm(rgb, [(roi, 0.0, "edge_region") for roi in edge_regions(height, width)], found, faces)
+            for person in found[known:]:
+                if person.source == "edge_region":
+                    seen = person.pose[seen_landmarks(person.pose, rgb.shape, person.mask, person.radius), 0]
+                    person.narrow = not (seen.size and np.ptp(seen) >= EDGE_MIN_WIDTH * width)
+        new = found[known:]
+        narrow = [p for p in new if p.narrow]
+        kept = [p for p in new if not p.narrow and not _face_disagrees(p, found, faces, rgb.shape)]
+        self._counts["rejected_narrow_at_edge"] += len(narrow)
+        self._counts["rejected_face_disagreement"] += len(new) - len(kept) - len(narrow)
+        self._counts["confirmed"] -= len(new) - len(kept)
+        return kept
 
     def _follow(self, rgb: np.ndarray) -> list[_Person]:
         """Video mode: each followed person's landmarks from the region of its previous ones; the
@@ -559,14 +662,17 @@ class MediaPipeDetector:
         if self._track_shape != rgb.shape:
             self._tracks = []
         people, lost = [], False
-        followed = self._graphs.on_two_lanes(lambda previous, lane: self._landmarks(rgb, previous.roi(), previous.score, lane),
-                                      self._tracks)
+        followed = self._graphs.on_two_lanes(
+            lambda previous, lane: self._landmarks(rgb, previous.roi(), previous.score, lane, "followed"),
+            self._tracks)
         for previous, person in zip(self._tracks, followed):
-            if person is None or any(_same_person(person, p) for p in people) or _phantom(person, people):
+            self._counts["proposed_followed"] += 1
+            if person is None or any(_same_person(person, p) for p in people):
+                self._counts["rejected_no_landmarks" if person is None else "rejected_duplicate"] += 1
                 lost = lost or person is None
                 continue
-            person = _smoothed(person, previous)
-            people.append(person)
+            self._counts["confirmed"] += 1
+            people.append(_smoothed(person, previous))
         self._since_search += 1
         if lost or not people or self._since_search >= self.redetect_every:
             for person in self._search(rgb, people, NEW_PERSON_CONFIDENCE if people else 0.0):
@@ -595,7 +701,8 @@ class MediaPipeDetector:
     def _detection(self, rgb: np.ndarray, person: _Person) -> Detection | None:
         """The person as a `Detection`, or None (too few confident landmarks: counted as rejected)."""
         shape = rgb.shape
-        confidence = pose_confidences(person.pose, shape)
+        seen = seen_landmarks(person.pose, shape, person.mask, person.radius)
+        confidence = pose_confidences(person.pose, shape) * seen
         if np.count_nonzero(confidence) < MIN_CONFIDENT_LANDMARKS:
             self.people_rejected += 1
             return None
@@ -615,10 +722,26 @@ class MediaPipeDetector:
             self.people_rejected += 1
             return None
         world_hands = [None if s is None else np.asarray(hands[s][1], np.float64) for s in sides]
-        return dataclasses.replace(detection, follows=person.follows, world_landmarks=WorldLandmarks(
+        return dataclasses.replace(detection, follows=person.follows, found_by={"person": person.source},
+                                   world_landmarks=WorldLandmarks(
             pose=np.asarray(person.world, np.float64), left_hand=world_hands[0], right_hand=world_hands[1]))
 
     # --- the interface --------------------------------------------------------------------------
+
+    @property
+    def counts(self) -> dict[str, int]:
+        """What the detector did so far: `proposed_<source>` (regions the landmark model was asked
+        about, per source: pose_detector, face_detector, edge_region, followed), `confirmed`
+        (people the landmark model found and kept), `rejected_no_landmarks`, `rejected_duplicate`
+        (a person found already), `rejected_face_disagreement` (`_face_disagrees`),
+        `rejected_narrow_at_edge` (`EDGE_MIN_WIDTH`), and
+        `people_rejected` (too few seen landmarks) and `hands_dropped` (the attributes)."""
+        keys = [f"proposed_{s}" for s in PERSON_SOURCES] + [
+            "confirmed", "rejected_no_landmarks", "rejected_duplicate", "rejected_face_disagreement",
+            "rejected_narrow_at_edge"]
+        counts = {key: int(self._counts[key]) for key in keys}
+        counts.update(people_rejected=self.people_rejected, hands_dropped=self.hands_dropped)
+        return counts
 
     def __call__(self, image_bgr: np.ndarray) -> list[Detection]:
         """Everyone in one image ((H, W, 3) BGR, (H, W, 4) BGRA or (H, W) grayscale; uint8 or uint16):
