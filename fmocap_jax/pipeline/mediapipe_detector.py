@@ -36,11 +36,12 @@ region for the landmark model, in this order:
 Each is confirmed by the landmark model: its presence must reach `MIN_PRESENCE` (else: no
 landmarks); it runs once more from its reading's own alignment points (as MediaPipe's tracking
 does). A reading of the same person as one found (`_same_person`: the median distance of the 33
-landmarks, or of the face's, is small against its size) is a duplicate; of the two the reading a
-face box agrees with is kept, else the first. Then a new person is rejected where its face
-disagrees with the face detector (`_face_disagrees`: no face box holds its face points and its nose
-lies on the mask of another person whose face a box holds, the landmark model reading a second body
-off someone's chest or belt; or it came from an edge region with its whole face in the frame), or
+landmarks, or of the face's, is small against its size; or both readings' face points in one face
+box) is a duplicate; of the two the reading a face box agrees with is kept, else the first. Then a
+new person is rejected where its face disagrees with the face detector (`_face_disagrees`: no face
+box holds its face points, and some of them lie in another person's face box, or its nose lies on
+the mask of another person whose face a box holds, the landmark model reading a second body off
+someone's chest, belt or face; or it came from an edge region with its whole face in the frame), or
 where an edge region's person is narrower than `EDGE_MIN_WIDTH` of the image (grace_hopper's flag).
 `counts` keeps the proposals per source, the confirmed people and the rejections per reason;
 `Detection.found_by["person"]` says which source found each person (`followed` in video).
