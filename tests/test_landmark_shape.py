@@ -92,5 +92,11 @@ def test_unseen_landmarks_measure_nothing(model):
     nan = world.copy()
     nan[11] = np.nan  # a non-finite landmark is unseen
     assert np.isfinite(fj.betas_from_world_landmarks(model, nan)).all()
+    # a foreshortened bone (pointing at the camera) reads short: both sides take the longer one
+    short = world.copy()
+    elbow, wrist = names.index("left_elbow"), names.index("left_wrist")
+    short[wrist, :3] = 0.5 * (short[elbow, :3] + short[wrist, :3])
+    forearms = [[n for n, _ in BODY_LENGTHS].index(f"{side}_forearm") for side in ("left", "right")]
+    np.testing.assert_allclose(landmark_lengths(short).lengths[forearms], landmark_lengths(world).lengths[forearms])
     with pytest.raises(FmocapError, match="33"):
         fj.betas_from_world_landmarks(model, np.zeros((21, 3)))

@@ -4,7 +4,8 @@ MediaPipe's pose world landmarks (`Detection.world_landmarks.pose`, (33, 4) metr
 visibility)`, axes of an OpenCV camera, origin at the hips' centre) give lengths that do not
 depend on the camera: the upper arms, forearms, thighs and shins, the shoulder and hip widths, and
 a height chain (ankle -> knee -> hip -> hips' centre -> shoulders' centre -> nose, averaged over
-the sides). `betas_from_world_landmarks` finds the first `num_betas` betas whose rest-pose model
+the sides; a bone seen on both sides counts at the longer side's length, since a bone pointing at
+the camera reads short). `betas_from_world_landmarks` finds the first `num_betas` betas whose rest-pose model
 (`J_template + J_shapedirs beta`, the nose a vertex joint) has those lengths, where both ends of a
 length are seen:
 
@@ -71,6 +72,9 @@ are the centres of the two; the height chain counts each leg at half weight: the
 mean)."""
 
 _HALF = {"left_ankle", "left_knee", "right_ankle", "right_knee"}  # the height chain's per-leg links
+_NAMES = [name for name, _ in BODY_LENGTHS]
+_SIDE_PAIRS = tuple((_NAMES.index(f"left_{bone}"), _NAMES.index(f"right_{bone}"))
+                    for bone in ("upper_arm", "forearm", "thigh", "shin"))
 
 
 class BodyLengths(NamedTuple):
@@ -104,6 +108,9 @@ def landmark_lengths(world: np.ndarray, visibility: np.ndarray | None = None) ->
     Returns:
       `BodyLengths`: each length's weight is the product of its landmarks' visibilities (0 below
       `MIN_LANDMARK_VISIBILITY`) and their `MEDIAPIPE_HOLISTIC` weights, the smallest over a chain.
+      A bone seen on both sides is given the longer side's length on both: MediaPipe's depth is its
+      weakest axis, so a bone pointing at the camera reads short (zidane.jpg's pointing forearm:
+      6 cm against 25 on the other side) and hardly ever long; the model's two sides are equal.
     """
     world = np.asarray(world, np.float64)
     if world.ndim != 2 or world.shape[0] != 33 or world.shape[1] not in (3, 4):
@@ -123,7 +130,11 @@ def landmark_lengths(world: np.ndarray, visibility: np.ndarray | None = None) ->
         lengths.append(sum(_link_factor(a, b, len(chain)) * float(np.linalg.norm(points[a] - points[b]))
                            for a, b in chain))
         weights.append(min(credit[a] * credit[b] for a, b in chain))
-    return BodyLengths(np.array(lengths), np.array(weights))
+    lengths = np.array(lengths)
+    for left, right in _SIDE_PAIRS:  # foreshortened bones read short: the longer side where both are seen
+        if weights[left] > 0 and weights[right] > 0:
+            lengths[left] = lengths[right] = max(lengths[left], lengths[right])
+    return BodyLengths(lengths, np.array(weights))
 
 
 def _rest_points(model: SmplxModel, num_betas: int) -> dict[str, tuple[np.ndarray, np.ndarray]]:
