@@ -43,86 +43,44 @@ def _hand(wrist, size=0.05) -> np.ndarray:
 # --- the mapping, without mediapipe -------------------------------------------------------------
 
 
-def test_pose_landmarks_scale_to_pixels_with_visibility_as_confidence():
+def test_pose_rows_are_the_pose_and_its_confidence():
     rng = np.random.default_rng(0)
-    pose = rng.uniform(0.0, 1.0, (33, 3))
-    kp = mpd.holistic_keypoints(pose, [], [], (480, 640, 3))  # H 480, W 640
+    pose = rng.uniform(0.0, 1.0, (33, 3)) * [640, 480, 1]
+    kp = mpd.holistic_keypoints(pose, None, None, (480, 640, 3))  # H 480, W 640
     assert kp.shape == (MEDIAPIPE_HOLISTIC.num_keypoints, 3)
-    np.testing.assert_allclose(kp[:33, 0], pose[:, 0] * 640)
-    np.testing.assert_allclose(kp[:33, 1], pose[:, 1] * 480)
-    np.testing.assert_array_equal(kp[:33, 2], pose[:, 2])
+    np.testing.assert_array_equal(kp[:33], pose)
 
 
 def test_missing_hands_have_zero_rows_and_no_boxes():
-    kp = mpd.holistic_keypoints(_pose(), [], [], (400, 400, 3))
+    kp = mpd.holistic_keypoints(_pose() * [400, 400, 1], None, None, (400, 400, 3))
     np.testing.assert_array_equal(kp[33:], 0.0)
     detection = detection_from_keypoints(kp, MEDIAPIPE_HOLISTIC, (400, 400, 3))
     assert detection is not None and detection.hand_boxes == (None, None)
 
 
-def test_hands_go_to_the_nearer_pose_wrist_whatever_their_labels():
-    """Both labels claim the opposite side: the distances decide."""
+def test_each_hand_takes_its_rows_and_outside_the_image_is_missing():
+    """The hands as `hand_search` gave them: the left one's rows, the right one's; a hand's points
+    farther than `IMAGE_MARGIN` outside the image have confidence 0."""
     shape = (300, 400, 3)
-    left, right = _hand((0.72, 0.62)), _hand((0.31, 0.58))
-    # Un-mirrored, "Right" means the person's left: these labels put hand 0 (at the left wrist)
-    # on the right and hand 1 on the left.
-    kp = mpd.holistic_keypoints(_pose(), [left, right], ["Left", "Right"], shape)
-    np.testing.assert_allclose(kp[LEFT_HAND, :2], left * [400, 300])
-    np.testing.assert_allclose(kp[RIGHT_HAND, :2], right * [400, 300])
+    left, right = _hand((0.72, 0.62)) * [400, 300], _hand((0.31, 0.58)) * [400, 300]
+    kp = mpd.holistic_keypoints(_pose() * [400, 300, 1], left, right, shape)
+    np.testing.assert_allclose(kp[LEFT_HAND, :2], left)
+    np.testing.assert_allclose(kp[RIGHT_HAND, :2], right)
     np.testing.assert_array_equal(kp[33:, 2], 1.0)
-    # Order of the hands does not matter.
-    swapped = mpd.holistic_keypoints(_pose(), [right, left], ["Right", "Left"], shape)
-    np.testing.assert_array_equal(swapped, kp)
-
-
-def test_one_hand_takes_its_side_and_leaves_the_other_missing():
-    hand = _hand((0.29, 0.61))  # at the right wrist (image left: the person faces the camera)
-    kp = mpd.holistic_keypoints(_pose(), [hand], ["Left"], (500, 500, 3))
-    np.testing.assert_allclose(kp[RIGHT_HAND, :2], hand * 500)
-    np.testing.assert_array_equal(kp[LEFT_HAND], 0.0)
-    detection = detection_from_keypoints(kp, MEDIAPIPE_HOLISTIC, (500, 500, 3))
+    only_right = mpd.holistic_keypoints(_pose() * [400, 300, 1], None, right, shape)
+    np.testing.assert_array_equal(only_right[LEFT_HAND], 0.0)
+    detection = detection_from_keypoints(only_right, MEDIAPIPE_HOLISTIC, shape)
     assert detection.hand_boxes[0] is None and detection.hand_boxes[1] is not None
+    beyond = right + [0.0, 300.0 * (1 + 2 * mpd.IMAGE_MARGIN) - right[0, 1]]  # the wrist well below the image
+    kp = mpd.holistic_keypoints(_pose() * [400, 300, 1], None, beyond, shape)
+    assert kp[54, 2] == 0.0 and kp[RIGHT_HAND, 2].max() == 1.0
 
 
-def test_unmirrored_labels_break_ties():
-    """Coincident pose wrists (hands together): MediaPipe's selfie label, swapped, decides."""
-    pose = _pose(left_wrist=(0.5, 0.6), right_wrist=(0.5, 0.6))
-    hand = _hand((0.52, 0.6))
-    for label, rows in (("Left", RIGHT_HAND), ("Right", LEFT_HAND)):
-        kp = mpd.holistic_keypoints(pose, [hand], [label], (200, 200, 3))
-        np.testing.assert_array_equal(kp[rows, 2], 1.0)
-    a, b = _hand((0.48, 0.6)), _hand((0.52, 0.6))  # mirror images about the shared wrist
-    assert mpd.assign_hands([a * 200, b * 200], ["Right", "Left"], pose[15:17, :2] * 200) == (0, 1)
-    assert mpd.assign_hands([a * 200, b * 200], ["Left", "Right"], pose[15:17, :2] * 200) == (1, 0)
-
-
-def test_unmirrored_side():
-    assert mpd.unmirrored_side("Left") == "right" and mpd.unmirrored_side("Right") == "left"
-    with pytest.raises(ValueError, match="'left'"):
-        mpd.unmirrored_side("left")
-
-
-def test_a_hand_far_from_both_wrists_is_dropped():
-    far = _hand((0.5, 0.1))  # 215 px from either wrist, 20 px across
-    near = _hand((0.7, 0.6))
-    kp = mpd.holistic_keypoints(_pose(), [far, near], ["Left", "Right"], (400, 400, 3))
-    np.testing.assert_array_equal(kp[RIGHT_HAND], 0.0)
-    np.testing.assert_allclose(kp[LEFT_HAND, :2], near * 400)
-    # Within MAX_WRIST_GAP hand sizes it is kept.
-    hand = _hand((0.3, 0.6 - 0.9 * mpd.MAX_WRIST_GAP * 0.05))
-    kp = mpd.holistic_keypoints(_pose(), [hand], ["Left"], (400, 400, 3))
-    np.testing.assert_array_equal(kp[RIGHT_HAND, 2], 1.0)
-
-
-def test_mapping_rejects_bad_shapes_and_counts():
+def test_mapping_rejects_bad_shapes():
     with pytest.raises(ValueError, match=r"\(33, 3\)"):
-        mpd.holistic_keypoints(np.zeros((32, 3)), [], [], (10, 10, 3))
+        mpd.holistic_keypoints(np.zeros((32, 3)), None, None, (10, 10, 3))
     with pytest.raises(ValueError, match=r"\(21, 2\)"):
-        mpd.holistic_keypoints(_pose(), [np.zeros((21, 3))], ["Left"], (10, 10, 3))
-    with pytest.raises(ValueError, match="labels"):
-        mpd.holistic_keypoints(_pose(), [_hand((0.3, 0.6))], [], (10, 10, 3))
-    with pytest.raises(ValueError, match="at most 2"):
-        mpd.assign_hands([np.zeros((21, 2))] * 3, ["Left"] * 3, np.zeros((2, 2)))
+        mpd.holistic_keypoints(_pose(), np.zeros((21, 3)), None, (10, 10, 3))
 
 
 def test_images_convert_to_bgr_uint8():
@@ -338,7 +296,8 @@ def test_counts_say_what_was_proposed_and_why_people_were_left_out(detector, ast
     after = detector.counts
     assert set(after) == {"proposed_pose_detector", "proposed_face_detector", "proposed_edge_region",
                           "proposed_followed", "confirmed", "rejected_no_landmarks", "rejected_duplicate",
-                          "rejected_face_disagreement", "rejected_narrow_at_edge", "people_rejected", "hands_dropped"}
+                          "rejected_face_disagreement", "rejected_narrow_at_edge", "people_rejected", "hands_dropped",
+                          *mpd.HAND_COUNTS.values()}
     gained = {key: after[key] - before[key] for key in after}
     assert gained["proposed_pose_detector"] >= 1 and gained["confirmed"] == 1
     proposed = sum(v for k, v in gained.items() if k.startswith("proposed_"))

@@ -17,6 +17,7 @@ pytest.importorskip("mediapipe")
 cv2 = pytest.importorskip("cv2")
 
 from fmocap_jax.pipeline import mediapipe_detector as mpd  # noqa: E402
+from fmocap_jax.pipeline import hand_search as hs  # noqa: E402
 from fmocap_jax.pipeline import mediapipe_graphs as mpg  # noqa: E402
 
 pytestmark = pytest.mark.filterwarnings("ignore:SymbolDatabase.GetPrototype:UserWarning")
@@ -152,7 +153,8 @@ def test_world_landmarks_and_hands(found, detector):
                     assert array.shape == (21, 3) and np.abs(array).max() < 0.3  # metres, about the hand
                     points = person.keypoints[33 + 21 * side:54 + 21 * side, :2]
                     gap = np.linalg.norm(points[0] - person.keypoints[mpd.POSE_WRISTS[side], :2])
-                    assert gap <= mpd.MAX_WRIST_GAP * np.ptp(points, axis=0).max() + 1e-6
+                    # within the hand search's loosest bound: one forearm (an unseen pose wrist)
+                    assert gap <= hs.forearm_length(person.keypoints[:33], side, points) + 1e-6
     assert hands >= 1
 
 

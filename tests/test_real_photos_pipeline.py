@@ -80,7 +80,10 @@ def test_the_default_run_finds_every_visible_person_and_says_what_ran(photo_run)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["detector"] == "mediapipe"
     assert summary["modules"] == {"body": "mediapipe_landmarks", "hands": "mediapipe_landmarks"}
-    assert set(summary["detector_counts"]) == {"people_rejected", "hands_dropped"}
+    counted = summary["detector_counts"]
+    assert {"people_rejected", "hands_dropped", "confirmed", "proposed_pose_detector", "proposed_face_detector",
+            "hands_found", "hands_assigned"} <= set(counted)
+    assert all(isinstance(v, int) and v >= 0 for v in counted.values())
     counts = {f["name"]: len(f["people"]) for f in summary["frames"]}
     for name, (lo, hi) in EXPECTED_PEOPLE.items():
         assert lo <= counts[name] <= hi, (name, counts)

@@ -3,7 +3,7 @@ confirmed by the hand landmark model, then given one to one to the people's arms
 
 Proposals (`HandSearch.find`), in this order:
 
-* every person's two pose-wrist regions (`mediapipe_detector.hand_roi_from_pose`: wrist, pinky and
+* every person's two pose-wrist regions (`hand_roi_from_pose`: wrist, pinky and
   index knuckles of the pose), where that pose wrist is confident;
 * palm detections (`PalmDetectionCpu`: a palm box and 7 keypoints, 0 the wrist, 2 the middle
   finger's knuckle) on the whole image and on each person's region (`person_region`: a square
@@ -53,7 +53,6 @@ from typing import NamedTuple
 import numpy as np
 
 from ..errors import FmocapError
-from .mediapipe_detector import hand_roi_from_pose
 from .mediapipe_graphs import MediaPipeGraphs, Roi
 
 __all__ = [
@@ -155,6 +154,32 @@ gap (a wrist bends up to ~80 degrees either way, costing up to ~0.2)."""
 LABEL_TIE = 1e-3
 """Cost of a side that disagrees with the hand's un-mirrored handedness label: only breaks ties."""
 _IMPOSSIBLE = 1e6  # the cost standing for an impossible pair in linear_sum_assignment
+
+
+POSE_HAND_POINTS = ((15, 17, 19), (16, 18, 20))
+"""Pose landmarks of the left and right hand: wrist, pinky knuckle, index knuckle."""
+HAND_ROI_SCALE = 4.0
+HAND_ROI_SHIFT = 0.9
+"""The hand region from the pose: side and centre (`hand_roi_from_pose`), measured on bus.jpg and
+zidane.jpg (the hand landmark model finds the hands it found on Hands' whole-person regions)."""
+
+
+def hand_roi_from_pose(pose_px: np.ndarray, side: int) -> Roi | None:
+    """The region of one hand from the pose landmarks (MediaPipe Holistic's idea, without its recrop
+    model): centred `HAND_ROI_SHIFT` of the way from the wrist to its pinky/index knuckles' centre,
+    `HAND_ROI_SCALE` times the longer of that distance and the knuckles' spread, turned so that the
+    wrist-to-knuckles direction is up. `side`: 0 the person's left hand, 1 the right. None where a
+    point is not finite or the hand has no extent."""
+    wrist, pinky, index = (pose_px[i, :2] for i in POSE_HAND_POINTS[side])
+    if not np.isfinite([wrist, pinky, index]).all():
+        return None
+    knuckles = 0.5 * (pinky + index)
+    direction = knuckles - wrist
+    size = HAND_ROI_SCALE * max(float(np.linalg.norm(direction)), float(np.linalg.norm(pinky - index)))
+    if not size > 1.0:
+        return None
+    centre = wrist + HAND_ROI_SHIFT * direction
+    return Roi(float(centre[0]), float(centre[1]), size, math.atan2(direction[0], -direction[1]))
 
 
 class FoundHand(NamedTuple):

@@ -80,29 +80,19 @@ bus.jpg's fourth person, a sliver at the left edge, is not found. Where two peop
 `min_detection_confidence` defaults to 0.3 (`DEFAULT_DETECTION_CONFIDENCE`): zidane's man on the
 right scores 0.38 on the whole image, 0.5-0.7 in windows.
 
-Hands, per person: MediaPipe's hand landmark graph (`HandLandmarkCpu`, the model of Hands without
-its palm detector) on each hand's region from the pose landmarks (`hand_roi_from_pose`: wrist,
-pinky and index knuckles, as Holistic does), skipped where that pose wrist is not confident; its
-presence threshold `min_hand_confidence`. Running Hands (palm detection, then landmarks) on the
-whole person's region instead cost ~3x more and found no more hands on bus.jpg and zidane.jpg. The
-hands found are given to this person's wrists:
-
-* Handedness: MediaPipe's hand label assumes a mirrored (selfie) image, so for a normal camera
-  image its "Left" is the person's right hand and "Right" the person's left (`unmirrored_side`).
-  The label is often wrong on single frames, so it only breaks ties.
-* The rule that decides is distance: of the ways to give each detected hand a different body
-  side, the one with the smallest sum of pixel distances between each hand's wrist landmark and
-  the pose's wrist of its side wins (ties: the one that agrees with more un-mirrored labels). It
-  keeps hands and body consistent even where the pose itself swaps left and right (a person seen
-  from behind). A hand whose wrist lies more than `MAX_WRIST_GAP` hand sizes from its pose wrist
-  is dropped as not this person's (counted in `hands_dropped`: a neighbour's hand in the region).
-
-Detected hand landmarks have confidence 1 (0 outside the image), missing hands 0.
-`holistic_keypoints` is that mapping on plain arrays, usable without mediapipe.
+Hands, everyone's at once (`hand_search.HandSearch`): proposals from each kept person's pose wrists
+and from palm detections on the whole image and in each person's region, each confirmed by the hand
+landmark model, duplicates merged, then given one to one to the arms they continue (over all people,
+handedness only breaking ties); a hand no arm explains is nobody's (`hands_dropped`). A hand's
+landmarks have confidence 1 (0 farther than `IMAGE_MARGIN` outside the image), missing hands 0;
+`holistic_keypoints` is that mapping on plain arrays, usable without mediapipe. `found_by` says
+where the person and each hand came from. On the card-table photo (six people, seven hands clearly
+visible): all six people and five hands given (the pose-wrist route alone gave four, one of them
+to the wrong man).
 
 World landmarks (`Detection.world_landmarks`): the pose's 33 `(x, y, z, visibility)` in metres from
-the landmark graph (origin at the hips' centre), each hand's 21 `(x, y, z)` from Hands'
-`multi_hand_world_landmarks`, given to the same side as its 2D landmarks.
+the landmark graph (origin at the hips' centre), each hand's 21 `(x, y, z)` from the hand landmark
+model's world landmarks, given to the same side as its 2D landmarks.
 
 Video (`static_image_mode=False`): each person found is followed: the landmark model runs on the
 region of its previous frame's alignment points (MediaPipe's own tracking rule, per person, so
@@ -138,6 +128,7 @@ import numpy as np
 from ..body.skeleton import HAND_ORDER
 from ..integration.keypoints import MEDIAPIPE_HOLISTIC
 from .detection import Detection, WorldLandmarks, detection_from_keypoints
+from . import hand_search
 from .mediapipe_graphs import MediaPipeGraphs, Roi, as_bgr_uint8, is_native_noise, quiet_native_stderr
 from .person_search import (FACE_BODIES, FACE_MIN_SCORE, FACE_POINTS, FACE_TO_RADIUS, MASK_SAMPLE, MASK_THRESHOLD,
                             FaceBox, body_roi_from_face, face_agrees, in_box, mask_support, match_faces, merge_faces)
@@ -164,9 +155,6 @@ NUM_POSE_LANDMARKS = 33
 NUM_HAND_LANDMARKS = 21
 POSE_WRISTS = (15, 16)
 """Pose landmark indices of the left and right wrist."""
-MAX_WRIST_GAP = 1.5
-"""Largest distance between a hand's wrist landmark and its pose wrist, in hand sizes (the larger
-side of the bounding box of the hand's landmarks); farther hands are dropped."""
 DEFAULT_DETECTION_CONFIDENCE = 0.3
 """Default score a BlazePose person detection needs (module docstring: zidane's man on the right
 scores 0.38 on the whole image)."""
@@ -200,93 +188,6 @@ SMOOTH_VELOCITY = 0.2
 SMOOTH_VISIBILITY = 0.4
 """Video mode's filter of followed people's landmarks (`_smoothed`): the weights of the new
 measurement in the position, the velocity and the visibility."""
-POSE_HAND_POINTS = ((15, 17, 19), (16, 18, 20))
-"""Pose landmarks of the left and right hand: wrist, pinky knuckle, index knuckle."""
-HAND_ROI_SCALE = 4.0
-HAND_ROI_SHIFT = 0.9
-"""The hand region from the pose: side and centre (`hand_roi_from_pose`), measured on bus.jpg and
-zidane.jpg (the hand landmark model finds the hands it found on Hands' whole-person regions)."""
-"""A person's hand search region: the square on its pose landmarks' box, this much larger."""
-
-
-def unmirrored_side(label: str) -> str:
-    """The person's side (`left` / `right`) of a hand that MediaPipe labels `label` ("Left" /
-    "Right", its selfie convention) in a normal, non-mirrored camera image."""
-    sides = {"Left": "right", "Right": "left"}
-    if label not in sides:
-        raise ValueError(f"handedness label must be 'Left' or 'Right', got {label!r}")
-    return sides[label]
-
-
-def assign_hands(hand_points: Sequence[np.ndarray], labels: Sequence[str],
-                 pose_wrists: np.ndarray) -> tuple[int | None, int | None]:
-    """Which detected hand is the body's left and which its right (module docstring's rule).
-
-    Args:
-      hand_points: per detected hand (at most 2), (21, 2) float landmark `(x, y)` in pixels,
-        MediaPipe's order (wrist first).
-      labels: MediaPipe's handedness label per hand ("Left" / "Right", selfie convention).
-      pose_wrists: (2, 2) float, the pose's left and right wrist `(x, y)` in pixels.
-    Returns:
-      `(left, right)`: an index into `hand_points`, or None where no hand is given to that side.
-    """
-    if len(hand_points) != len(labels):
-        raise ValueError(f"{len(hand_points)} hands but {len(labels)} handedness labels")
-    if len(hand_points) > 2:
-        raise ValueError(f"at most 2 hands, got {len(hand_points)}")
-    points = [np.asarray(p, np.float64).reshape(NUM_HAND_LANDMARKS, 2) for p in hand_points]
-    label_sides = [HAND_ORDER.index(unmirrored_side(label)) for label in labels]
-    wrists = np.asarray(pose_wrists, np.float64).reshape(2, 2)
-    gaps = [np.linalg.norm(wrists - p[0], axis=1) for p in points]  # per hand: (2,) to each wrist
-    # Candidates: a side per hand, different sides for two hands.
-    candidates = {0: [()], 1: [(0,), (1,)], 2: [(0, 1), (1, 0)]}[len(points)]
-
-    def cost(sides: tuple[int, ...]) -> tuple[float, int]:
-        return (sum(gaps[h][s] for h, s in enumerate(sides)),
-                sum(s != label_sides[h] for h, s in enumerate(sides)))
-
-    assigned: list[int | None] = [None, None]
-    for hand, side in enumerate(min(candidates, key=cost)):
-        size = np.ptp(points[hand], axis=0).max()
-        if gaps[hand][side] <= MAX_WRIST_GAP * size:
-            assigned[side] = hand
-    return assigned[0], assigned[1]
-
-
-def holistic_keypoints(pose: np.ndarray, hands: Sequence[np.ndarray], labels: Sequence[str],
-                       image_shape) -> np.ndarray:
-    """One person's MediaPipe landmarks as `MEDIAPIPE_HOLISTIC` keypoints in image pixels.
-
-    Args:
-      pose: (33, 3) float pose landmarks `(x, y, visibility)`, x and y normalised by the image
-        width and height (MediaPipe's normalised landmarks), visibility in 0..1.
-      hands: per detected hand (at most 2), (21, 2) float normalised landmark `(x, y)`.
-      labels: MediaPipe's handedness label per hand ("Left" / "Right", selfie convention).
-      image_shape: the image's (H, W, ...) shape.
-    Returns:
-      (75, 3) float64 `(x, y, confidence)` in pixels: pose rows with confidence = visibility,
-      then the left and the right hand (`assign_hands`) with confidence 1, or all zero if missing.
-    """
-    scale = np.array([image_shape[1], image_shape[0]], np.float64)
-    pose = np.asarray(pose, np.float64)
-    if pose.shape != (NUM_POSE_LANDMARKS, 3):
-        raise ValueError(f"pose landmarks: expected ({NUM_POSE_LANDMARKS}, 3), got {pose.shape}")
-    hand_px = []
-    for points in hands:
-        points = np.asarray(points, np.float64)
-        if points.shape != (NUM_HAND_LANDMARKS, 2):
-            raise ValueError(f"hand landmarks: expected ({NUM_HAND_LANDMARKS}, 2), got {points.shape}")
-        hand_px.append(points * scale)
-    keypoints = np.zeros((MEDIAPIPE_HOLISTIC.num_keypoints, 3))
-    keypoints[:NUM_POSE_LANDMARKS, :2] = pose[:, :2] * scale
-    keypoints[:NUM_POSE_LANDMARKS, 2] = pose[:, 2]
-    pose_wrists = keypoints[list(POSE_WRISTS), :2]
-    for side, hand in enumerate(assign_hands(hand_px, labels, pose_wrists)):
-        if hand is not None:
-            start = NUM_POSE_LANDMARKS + side * NUM_HAND_LANDMARKS
-            keypoints[start:start + NUM_HAND_LANDMARKS, :2] = hand_px[hand]
-            keypoints[start:start + NUM_HAND_LANDMARKS, 2] = 1.0
-    return keypoints
 
 
 
@@ -335,6 +236,36 @@ def edge_regions(height: int, width: int) -> list[Roi]:
     proposes them, but the landmark model finds them from a region around their body (bus.jpg's
     man walking out on the right, from a region centred at 1.0 W, 0.6 H, of side 0.45 H)."""
     return [Roi(x, fy * height, fs * height, 0.0) for x in (0.0, float(width)) for fy, fs in EDGE_REGIONS]
+
+
+def holistic_keypoints(pose: np.ndarray, left_hand: np.ndarray | None, right_hand: np.ndarray | None,
+                       image_shape) -> np.ndarray:
+    """One person's MediaPipe landmarks as `MEDIAPIPE_HOLISTIC` keypoints in image pixels.
+
+    Args:
+      pose: (33, 3) float pose landmarks `(x, y, confidence)` in pixels (confidence 0: unseen).
+      left_hand, right_hand: the person's hands' (21, 2) float landmark `(x, y)` in pixels, or None
+        (not found; `hand_search` decides whose hand is whose).
+      image_shape: the image's (H, W, ...) shape.
+    Returns:
+      (75, 3) float64 `(x, y, confidence)`: the pose rows, then the left and the right hand with
+      confidence 1 (0 farther than `IMAGE_MARGIN` outside the image), or all zero where missing.
+    """
+    pose = np.asarray(pose, np.float64)
+    if pose.shape != (NUM_POSE_LANDMARKS, 3):
+        raise ValueError(f"pose landmarks: expected ({NUM_POSE_LANDMARKS}, 3), got {pose.shape}")
+    keypoints = np.zeros((MEDIAPIPE_HOLISTIC.num_keypoints, 3))
+    keypoints[:NUM_POSE_LANDMARKS] = pose
+    for side, hand in enumerate((left_hand, right_hand)):
+        if hand is None:
+            continue
+        hand = np.asarray(hand, np.float64)
+        if hand.shape != (NUM_HAND_LANDMARKS, 2):
+            raise ValueError(f"hand landmarks: expected ({NUM_HAND_LANDMARKS}, 2), got {hand.shape}")
+        rows = slice(NUM_POSE_LANDMARKS + side * NUM_HAND_LANDMARKS, NUM_POSE_LANDMARKS + (side + 1) * NUM_HAND_LANDMARKS)
+        keypoints[rows, :2] = hand
+        keypoints[rows, 2] = _inside(hand, image_shape)
+    return keypoints
 
 
 def pose_confidences(pose_px: np.ndarray, image_shape) -> np.ndarray:
@@ -461,22 +392,11 @@ def _explained(top: np.ndarray, found: Sequence[_Person]) -> bool:
     return any(np.linalg.norm(top - p.aux, axis=1).max() < SAME_PERSON * max(p.radius, 1.0) for p in found)
 
 
-def hand_roi_from_pose(pose_px: np.ndarray, side: int) -> Roi | None:
-    """The region of one hand from the pose landmarks (MediaPipe Holistic's idea, without its recrop
-    model): centred `HAND_ROI_SHIFT` of the way from the wrist to its pinky/index knuckles' centre,
-    `HAND_ROI_SCALE` times the longer of that distance and the knuckles' spread, turned so that the
-    wrist-to-knuckles direction is up. `side`: 0 the person's left hand, 1 the right. None where a
-    point is not finite or the hand has no extent."""
-    wrist, pinky, index = (pose_px[i, :2] for i in POSE_HAND_POINTS[side])
-    if not np.isfinite([wrist, pinky, index]).all():
-        return None
-    knuckles = 0.5 * (pinky + index)
-    direction = knuckles - wrist
-    size = HAND_ROI_SCALE * max(float(np.linalg.norm(direction)), float(np.linalg.norm(pinky - index)))
-    if not size > 1.0:
-        return None
-    centre = wrist + HAND_ROI_SHIFT * direction
-    return Roi(float(centre[0]), float(centre[1]), size, math.atan2(direction[0], -direction[1]))
+HAND_COUNTS = {"pose_regions": "hand_proposals_pose_wrist", "palms": "palm_detections",
+               "proposals": "hand_proposals", "confirmed": "hands_confirmed", "hands": "hands_found",
+               "assigned": "hands_assigned", "landmark_calls": "hand_landmark_calls", "palm_calls": "palm_calls"}
+"""`MediaPipeDetector.counts`' names for the counts of `hand_search.HandSearch.find` (its
+`unassigned` hands are `hands_dropped`)."""
 
 
 class MediaPipeDetector:
@@ -509,7 +429,10 @@ class MediaPipeDetector:
         if redetect_every < 1:
             raise ValueError(f"redetect_every must be at least 1, got {redetect_every}")
         self._graphs = MediaPipeGraphs({"pose_detector": min_detection_confidence, "pose_landmarks": MIN_PRESENCE,
-                                        "hand_landmarks": min_hand_confidence, "face_detector": FACE_MIN_SCORE})
+                                        "hand_landmarks": min_hand_confidence, "face_detector": FACE_MIN_SCORE,
+                                        "palm_detector": hand_search.PALM_SCORE})
+        self._hand_search = hand_search.HandSearch(self._graphs)
+        self._hand_counts: dict[str, int] = {}
         self.static_image_mode = bool(static_image_mode)
         self.max_people = max_people
         self.redetect_every = int(redetect_every)
@@ -682,49 +605,25 @@ class MediaPipeDetector:
             self._since_search = 0
         return people
 
-    def _hands(self, rgb: np.ndarray, person: _Person, confidence: np.ndarray):
-        """The hand landmark model on each hand's region from the pose (`hand_roi_from_pose`; a hand
-        whose pose wrist is not confident is skipped): (21, 2) pixel landmarks, (21, 3) world
-        landmarks and the handedness label per hand found."""
-        height, width = rgb.shape[:2]
-        rois = [hand_roi_from_pose(person.pose, side) for side in (0, 1) if confidence[POSE_WRISTS[side]]]
+    def _confidence(self, rgb: np.ndarray, person: _Person) -> np.ndarray:
+        """(33,) the person's pose landmark confidences: `pose_confidences`, 0 where unseen
+        (`seen_landmarks`)."""
+        return pose_confidences(person.pose, rgb.shape) * seen_landmarks(person.pose, rgb.shape, person.mask,
+                                                                          person.radius)
 
-        def hand(roi: Roi, lane: int):
-            result = self._graphs.process("hand_landmarks", rgb, roi, lane)
-            if result.landmarks is None or result.world_landmarks is None or result.handedness is None:
-                return None
-            pixels = np.array([(p.x * width, p.y * height) for p in result.landmarks.landmark])
-            metres = np.array([(p.x, p.y, p.z) for p in result.world_landmarks.landmark])
-            return pixels, metres, result.handedness.classification[0].label
-
-        return [h for h in self._graphs.on_two_lanes(hand, [roi for roi in rois if roi is not None]) if h is not None]
-
-    def _detection(self, rgb: np.ndarray, person: _Person) -> Detection | None:
-        """The person as a `Detection`, or None (too few confident landmarks: counted as rejected)."""
-        shape = rgb.shape
-        seen = seen_landmarks(person.pose, shape, person.mask, person.radius)
-        confidence = pose_confidences(person.pose, shape) * seen
-        if np.count_nonzero(confidence) < MIN_CONFIDENT_LANDMARKS:
-            self.people_rejected += 1
-            return None
-        hands = self._hands(rgb, person, confidence)
-        sides = assign_hands([h[0] for h in hands], [h[2] for h in hands], person.pose[list(POSE_WRISTS), :2])
-        self.hands_dropped += len(hands) - sum(s is not None for s in sides)
-        scale = np.array([shape[1], shape[0]], np.float64)
-        kept = [hands[s] for s in sides if s is not None]
-        keypoints = holistic_keypoints(np.column_stack([person.pose[:, :2] / scale, confidence]),
-                                       [h[0] / scale for h in kept], [h[2] for h in kept], shape)
-        for side in range(2):  # hand landmarks outside the image: missing
-            rows = slice(NUM_POSE_LANDMARKS + side * NUM_HAND_LANDMARKS,
-                         NUM_POSE_LANDMARKS + (side + 1) * NUM_HAND_LANDMARKS)
-            keypoints[rows, 2] *= _inside(keypoints[rows, :2], shape)
-        detection = detection_from_keypoints(keypoints, MEDIAPIPE_HOLISTIC, shape)
+    def _detection(self, rgb: np.ndarray, person: _Person, confidence: np.ndarray, hands) -> Detection | None:
+        """The person, with its `(left, right)` hands (`hand_search.FoundHand` or None), as a
+        `Detection`, or None (too few confident keypoints: counted as rejected)."""
+        keypoints = holistic_keypoints(np.column_stack([person.pose[:, :2], confidence]),
+                                       *(None if h is None else h.pixels for h in hands), rgb.shape)
+        detection = detection_from_keypoints(keypoints, MEDIAPIPE_HOLISTIC, rgb.shape)
         if detection is None:
             self.people_rejected += 1
             return None
-        world_hands = [None if s is None else np.asarray(hands[s][1], np.float64) for s in sides]
-        return dataclasses.replace(detection, follows=person.follows, found_by={"person": person.source},
-                                   world_landmarks=WorldLandmarks(
+        found_by = {"person": person.source} | {f"{side}_hand": h.source for side, h in zip(HAND_ORDER, hands)
+                                                if h is not None}
+        world_hands = [None if h is None else np.asarray(h.world, np.float64) for h in hands]
+        return dataclasses.replace(detection, follows=person.follows, found_by=found_by, world_landmarks=WorldLandmarks(
             pose=np.asarray(person.world, np.float64), left_hand=world_hands[0], right_hand=world_hands[1]))
 
     # --- the interface --------------------------------------------------------------------------
@@ -736,12 +635,14 @@ class MediaPipeDetector:
         (people the landmark model found and kept), `rejected_no_landmarks`, `rejected_duplicate`
         (a person found already), `rejected_face_disagreement` (`_face_disagrees`),
         `rejected_narrow_at_edge` (`EDGE_MIN_WIDTH`), and
-        `people_rejected` (too few seen landmarks) and `hands_dropped` (the attributes)."""
+        `people_rejected` (too few seen landmarks) and `hands_dropped` (the attributes: hands given
+        to nobody), and the hand search's (`HAND_COUNTS`)."""
         keys = [f"proposed_{s}" for s in PERSON_SOURCES] + [
             "confirmed", "rejected_no_landmarks", "rejected_duplicate", "rejected_face_disagreement",
             "rejected_narrow_at_edge"]
         counts = {key: int(self._counts[key]) for key in keys}
         counts.update(people_rejected=self.people_rejected, hands_dropped=self.hands_dropped)
+        counts.update({name: int(self._hand_counts.get(key, 0)) for key, name in HAND_COUNTS.items()})
         return counts
 
     def __call__(self, image_bgr: np.ndarray) -> list[Detection]:
@@ -758,14 +659,27 @@ class MediaPipeDetector:
             else:
                 people = self._follow(rgb)
             people.sort(key=lambda p: -p.score)
-            detections, kept = [], []
+            kept, confidences = [], []
             for person in people:
-                if self.max_people is not None and len(detections) >= self.max_people:
+                if self.max_people is not None and len(kept) >= self.max_people:
                     break
-                detection = self._detection(rgb, person)
+                confidence = self._confidence(rgb, person)
+                if np.count_nonzero(confidence) < MIN_CONFIDENT_LANDMARKS:
+                    self.people_rejected += 1
+                    continue
+                kept.append(person)
+                confidences.append(confidence)
+            hands, hand_counts = self._hand_search.find(rgb, [p.pose for p in kept], confidences)
+            self.hands_dropped += hand_counts["unassigned"]
+            for key in HAND_COUNTS:
+                self._hand_counts[key] = self._hand_counts.get(key, 0) + hand_counts[key]
+            detections, followed = [], []
+            for person, confidence, its_hands in zip(kept, confidences, hands):
+                detection = self._detection(rgb, person, confidence, its_hands)
                 if detection is not None:
                     detections.append(detection)
-                    kept.append(person)
+                    followed.append(person)
+            kept = followed
         if not self.static_image_mode:
             self._tracks, self._track_shape = kept, rgb.shape
         return detections

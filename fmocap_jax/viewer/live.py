@@ -314,7 +314,7 @@ class LiveLoop:
                        "frames_dropped": stats.dropped, "frames_processed": stats.processed,
                        "source_fps": stats.source_fps, "processed_fps": round(stats.fps(), 3),
                        "ended": stats.ended}
-        counts = {"people_rejected": self.detector.people_rejected, "hands_dropped": self.detector.hands_dropped}
+        counts = dict(self.detector.counts)
         facts = RunFacts(input_path=str(self.capture.target), mode=self.plan.mode, detector=self.options.detector,
                          keypoint_set=self.plan.keypoint_set, fps=stats.fps() or stats.source_fps,
                          modules=self.plan.modules, source=source_info, detector_counts=counts,
