@@ -560,8 +560,8 @@ def test_ctrl_c_during_the_render_exits_130_and_resume_finishes(demo_clip, netwo
     assert summary["render"]["frames"] < NUM_FRAMES
 
     # The same options resumed (here in-process: nothing is left to regress, so no network compiles)
-    options = RunOptions(mode="copy-paste", detector="none", body_checkpoint=body, smplx_model=embedded_model_path,
-                         render="png", resume=True, progress=False)
+    options = RunOptions(detector="none", body_checkpoint=body, smplx_model=embedded_model_path,
+                         render="png", resume=True, progress=False)  # --mode auto, the command's default
     report = run_pipeline(demo_clip.video, out, options)
     assert report.frames_resumed == NUM_FRAMES and report.problems == []
     assert len(list((out / "render").glob("*.png"))) == NUM_FRAMES
