@@ -218,7 +218,7 @@ def test_prior_terms_are_the_objectives_formulas(model):
 
 def test_upright_prior_is_a_hinge_at_45_degrees_switched_by_unseen_legs():
     """`upright_prior`: zero within 45 degrees of upright, `sqrt(w) (cos 45 - cos tilt)` beyond,
-    zero where a leg is seen; `legs_unseen` reads the hips, knees and ankles."""
+    zero where a leg is seen; `legs_unseen` reads the knees and ankles."""
     from fmocap_jax.body import skeleton
     from fmocap_jax.geometry.camera import UPRIGHT
     from fmocap_jax.geometry.rotation import matrix_to_axis_angle
@@ -236,11 +236,11 @@ def test_upright_prior_is_a_hinge_at_45_degrees_switched_by_unseen_legs():
         assert float(objective.upright_prior(w, orient, jnp.float32(0.0))[0]) == 0.0
     legs = np.array([j in {skeleton.JOINT_NAMES.index(n) for n in objective.LEG_JOINTS}
                      for j in kset.joint_ids])
-    assert legs.sum() == 6
+    assert legs.sum() == 4
     conf = np.where(legs, 0.0, 1.0).astype(np.float32)
     obs = lambda c: KeypointObservation(jnp.zeros((kset.num_keypoints, 2)), jnp.asarray(c), None)  # noqa: E731
     assert float(objective.legs_unseen(kset, obs(conf))) == 1.0
-    conf[np.flatnonzero(legs)[3]] = 0.4  # one knee seen
+    conf[np.flatnonzero(legs)[0]] = 0.4  # one knee seen (the hips were seen all along)
     assert float(objective.legs_unseen(kset, obs(conf))) == 0.0
 
 

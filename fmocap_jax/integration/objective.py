@@ -23,8 +23,11 @@ F_pri, the regressors' outputs as a prior, a shape regulariser and joint-angle l
     upright        sqrt(w_up) u relu(cos(45 deg) - up(phi_w) . up_cam)     one residual
                    (u = 1 where the person's legs are unseen, else 0; see below)
 
-The upright term holds a person whose legs are unseen (every hip, knee and ankle keypoint of
-confidence 0: legs behind a table, a portrait cut at the chest) from tipping over. Such a body's
+The upright term holds a person whose legs are unseen (every knee and ankle keypoint of confidence
+0: legs behind a table, a portrait cut at the waist) from tipping over. The hips do not count:
+MediaPipe reports a seated person's hips seen at the table's edge (a group photo of six seated
+people: every hip at confidence 1, four people with neither knee nor ankle seen, tilted up to
+67 degrees without this term). Such a body's
 root orientation is barely constrained by the keypoints left (shoulders, arms, face), and the
 optimisation can turn it far toward or away from the camera, or onto its side. `up(phi_w)` is the
 body's up axis (the model frame's +y) turned by the global orientation into the camera frame,
@@ -284,9 +287,9 @@ def joint_limit_prior(weights: FitWeights, full_pose: Float[Array, "55 3"]) -> F
     return safe_sqrt(weights.joint_limits) * joint_limit_residuals(full_pose)
 
 
-LEG_JOINTS = ("left_hip", "right_hip", "left_knee", "right_knee", "left_ankle", "right_ankle")
+LEG_JOINTS = ("left_knee", "right_knee", "left_ankle", "right_ankle")
 """The skeleton joints whose keypoints say that a person's legs are seen (any of them of confidence
-above 0: the upright term is off)."""
+above 0: the upright term is off); the hips are the torso's (see the module docstring)."""
 UPRIGHT_FREE_DEG = 45.0
 """Tilt from upright, degrees, that the upright term leaves free (a seated person leans, a bowing
 one bends at the hips, not at the root, in the model)."""
