@@ -241,12 +241,16 @@ def test_live_page_in_a_browser(tmp_path):
     from fmocap_jax.viewer.scene import track_colour
 
     require_chromium()
-    clip = _write_clip(tmp_path / "clip.mp4", 30 * 300)  # 300 s: plays on while the (slow) screenshots are taken
+    # 300 s at 5 fps: plays on while the (slow) screenshots are taken; written in ~7 s (30 fps: 42 s),
+    # and the page shows the newest frame the fit kept up with either way
+    clip = _write_clip(tmp_path / "clip.mp4", 5 * 300, fps=5.0)
     out = tmp_path / "rec"
     ARTIFACTS.mkdir(exist_ok=True)
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     process = subprocess.Popen([sys.executable, "-m", "fmocap_jax.cli", "live", "--camera", str(clip),
-                                "--port", "18951", "--record", str(out)],
+                                "--port", "18951", "--record", str(out),
+                                # the page is the check here; live's fit is test_optimize_mode_warm_starts_...
+                                "--mode", "copy-paste"],
                                cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True, env=env)
     try:
         url, lines = _wait_for_serving(process, 400)
