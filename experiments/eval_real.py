@@ -25,8 +25,8 @@ first run compiles. One table row per photo:
 
 Stress images (made from the photos; each expectation follows from the unaltered photo's run):
 
-* `band`: a uniform brown rectangle (a table top) over the lower third of the people's body boxes,
-  across their horizontal extent. The keypoints of the unaltered run that lie inside it (by more than
+* `band`: a uniform brown rectangle (a table top) over the lower third of the people's body boxes
+  (from the median of their two-thirds lines to the lowest box bottom), across their horizontal extent. The keypoints of the unaltered run that lie inside it (by more than
   `EDGE_SHARE` of the box height) must be unseen; the fitted 3D directions of the upper-body bones
   (shoulder->elbow, elbow->wrist, camera frame) whose keypoints stay uncovered must change by less
   than `MAX_BONE_DEG`; and no found person's seen keypoint lies well inside the band.
@@ -109,7 +109,9 @@ MIN_HEAD_POINTS = 3
 """Seen face points (of nose, eyes, ears) needed for a head span: two give only one distance."""
 
 BAND_TOP_SHARE = 2.0 / 3.0
-"""The band covers each body box from this share of its height down (the lower third)."""
+"""The band covers the body boxes from this share of their height down (their lower third). One
+band for all, as a table is: its top is the median over the people of their boxes' two-thirds
+lines (the highest line, set by a small upper-body box, would cover the others to the neck)."""
 
 BAND_BGR = (42, 72, 120)
 """The band's colour: a mid brown (a wooden table top), uniform."""
@@ -386,7 +388,7 @@ def make_band(image: np.ndarray, people: Sequence[Person]
     boxes = np.array([p.box for p in people])
     x0 = int(max(0, np.floor(boxes[:, 0].min())))
     x1 = int(min(w, np.ceil((boxes[:, 0] + boxes[:, 2]).max())))
-    y0 = int(max(0, np.floor((boxes[:, 1] + BAND_TOP_SHARE * boxes[:, 3]).min())))
+    y0 = int(max(0, np.floor(np.median(boxes[:, 1] + BAND_TOP_SHARE * boxes[:, 3]))))
     y1 = int(min(h, np.ceil((boxes[:, 1] + boxes[:, 3]).max())))
     out = image.copy()
     out[y0:y1, x0:x1] = BAND_BGR
