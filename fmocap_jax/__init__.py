@@ -28,6 +28,7 @@ _PUBLIC = {
     "crop_to_image": "geometry.camera",
     "CropInfo": "geometry.camera",
     "hand_camera_to_image": "geometry.camera",
+    "image_pixels_per_metre": "geometry.camera",
     "image_to_crop": "geometry.camera",
     "project_body_weak_perspective": "geometry.camera",
     "project_hand_weak_perspective": "geometry.camera",

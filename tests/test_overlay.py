@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from fmocap_jax.pipeline.overlay import FrameWriter, overlay_frame, side_view_vertices
+from fmocap_jax.pipeline.overlay import (SCENE_FOCAL, FrameWriter, overlay_frame, scene_side_view_vertices,
+                                         scene_vertices, side_view_vertices)
 from fmocap_jax.pipeline.sources import open_source
 from fmocap_jax.geometry.render import VIEW_BACKGROUND, render_mesh
 
@@ -94,6 +95,37 @@ def test_side_view_turns_depth_into_x_and_fits_the_panel():
     assert turned[1, 0] > turned[0, 0] and turned[1, 2] < turned[0, 2]
     assert np.ptp(turned[:, 0]) == pytest.approx(80 * 0.9)  # 100 px of depth scaled into the panel
     assert turned[:, 0].mean() == pytest.approx(40.0)
+
+
+def test_scene_places_people_at_the_depths_their_scales_give():
+    """Two copies of one 1.7 m body, one drawn at half the other's pixels per metre: in the scene it
+    stands twice as far (Z = f / k), both as tall in metres; in the side view it is to the right."""
+    body = np.array([[0.0, -0.85, -0.1], [0.0, 0.85, 0.1], [0.2, 0.0, 0.0]])  # metres, centred
+    near_k, far_k = 200.0, 100.0
+    near = body * near_k + [40.0, 60.0, 0.0]  # image frame: pixels, depth at its own scale
+    far = body * far_k + [120.0, 60.0, 0.0]
+    placed = scene_vertices([near, far], [near_k, far_k], SIZE)
+    focal = SCENE_FOCAL * max(SIZE)
+    assert placed[0][:, 2].mean() == pytest.approx(focal / near_k + body[:, 2].mean())
+    assert placed[1][:, 2].mean() == pytest.approx(2 * placed[0][:, 2].mean(), rel=1e-6)
+    for p in placed:
+        assert np.ptp(p[:, 1]) == pytest.approx(1.7)  # metres: the same height
+    side = scene_side_view_vertices(np.concatenate(placed), SIZE)
+    assert side[3:, 0].mean() > side[:3, 0].mean()  # farther is to the right
+    assert side[:, 0].min() >= SIZE[1] * 0.05 - 1e-6 and side[:, 0].max() <= SIZE[1] * 0.95 + 1e-6
+    assert side[:, 1].min() >= SIZE[0] * 0.05 - 1e-6 and side[:, 1].max() <= SIZE[0] * 0.95 + 1e-6
+    with pytest.raises(ValueError, match="positive"):
+        scene_vertices([near], [0.0], SIZE)
+    with pytest.raises(ValueError, match="scales"):
+        scene_vertices([near, far], [near_k], SIZE)
+    image = _background()
+    mesh = trimesh.creation.icosphere(subdivisions=2, radius=0.3)
+    meshes = [(np.asarray(mesh.vertices) * k + [x, 60.0, 0.0], np.asarray(mesh.faces))
+              for k, x in ((near_k, 40.0), (far_k, 120.0))]
+    out = overlay_frame(image, meshes, pixels_per_metre=[near_k, far_k])
+    panel = (out[:, SIZE[1]:] != np.asarray(VIEW_BACKGROUND, np.uint8)).any(axis=-1)
+    columns = np.nonzero(panel.any(axis=0))[0]
+    assert np.ptp(columns) > SIZE[1] * 0.5  # the two spheres apart in depth, not one over the other
 
 
 def test_no_people_leaves_the_frame_unchanged():

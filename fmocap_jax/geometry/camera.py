@@ -192,6 +192,12 @@ def body_camera_to_image(
     return crop_to_image(project_body_weak_perspective_3d(points, camera, crop_size), crop)
 
 
+def image_pixels_per_metre(camera: Float[Array, "3"], crop: CropInfo, crop_size: int = CROP_SIZE) -> Float[Array, ""]:
+    """How many original-image pixels one metre of the body spans under the body camera
+    `[s, tx, ty]` of this crop: `(crop_size / 2) s / r` (`body_camera_to_image`'s scale)."""
+    return (crop_size / 2.0) * camera[0] / crop.scale_ratio
+
+
 def hand_camera_to_image(
     points: Float[Array, "N 3"], camera: Float[Array, "3"], crop: CropInfo, crop_size: int = CROP_SIZE
 ) -> Float[Array, "N 3"]:

@@ -34,7 +34,7 @@ import numpy as np
 
 from ..files.atomic_files import atomic_write, atomic_write_json
 from ..body.body_model import SmplxModel, SmplxParams, smplx_forward, smplx_joints
-from ..geometry.camera import UPRIGHT, CropInfo, body_camera_for_crop, body_camera_to_image
+from ..geometry.camera import UPRIGHT, CropInfo, body_camera_for_crop, body_camera_to_image, image_pixels_per_metre
 from ..integration.copy_paste import WholeBody
 from ..integration.keypoints import OPENPOSE_BODY25_HANDS, KeypointSet
 from ..integration.smoothing import smooth_whole_body
@@ -442,7 +442,8 @@ def _one_line(err: BaseException) -> str:
 
 def _render(out: Path, model: SmplxModel, tracks: RunTracks, facts: RunFacts, outputs: OutputOptions,
             progress: RunProgress, record_render: Callable[[dict], None]) -> tuple[dict, list[Path]]:
-    """`--render`: the meshes over each frame and a side view (a second pass over the input).
+    """`--render`: the meshes over each frame and a side view (a second pass over the input), the
+    people in it at the depths their scales give (`overlay.scene_vertices`).
 
     With `outputs.render_keypoints` (`--render-keypoints`), each person's detected keypoints and
     fitted joints (the track's image joints) are drawn over the frame too (`overlay.draw_keypoints`),
@@ -489,16 +490,18 @@ def _render(out: Path, model: SmplxModel, tracks: RunTracks, facts: RunFacts, ou
                     break
                 if frame.image is None:
                     continue
-                meshes, points = [], []
+                meshes, points, scales = [], [], []
                 for p in range(records[frame.index].num_people):
                     t, i = tracks.of_person[(frame.index, p)]
                     track = tracks.tracks[t]
                     (_, verts), = in_batches(image_vertices, model, track.arrays, [i], batch=1)
                     meshes.append((verts[0], faces))
+                    scales.append(float(image_pixels_per_metre(track.arrays["camera"][i], CropInfo(
+                        track.arrays["crop_scale"][i], track.arrays["crop_top_left"][i]))))
                     if kset is not None:
                         points.append((track.arrays["keypoints"][i], track.joints_image[i, :, :2]))
                 writer.write(overlay_frame(frame.image, meshes, side_view=outputs.side_view,
-                                           keypoints=points, keypoint_set=kset))
+                                           keypoints=points, keypoint_set=kset, pixels_per_metre=scales))
                 progress.advance(writer.count)
     except KeyboardInterrupt:
         finish("interrupted (Ctrl-C)")

@@ -32,7 +32,8 @@ from ..geometry.render import DEFAULT_COLOR, VIEW_BACKGROUND, render_mesh
 from ..integration.keypoints import KEYPOINT_PARTS, KeypointSet
 
 __all__ = ["FRAME_KINDS", "KEYPOINT_COLORS", "KEYPOINT_MIN_CONFIDENCE", "SIDE_VIEW_MARGIN", "FrameWriter",
-           "draw_keypoints", "keypoint_bones", "keypoint_sides", "letterbox", "overlay_frame", "side_view_vertices"]
+           "draw_keypoints", "keypoint_bones", "keypoint_sides", "letterbox", "overlay_frame", "scene_side_view_vertices",
+           "scene_vertices", "side_view_vertices"]
 
 FRAME_KINDS = ("mp4", "png")
 """What `FrameWriter` writes: one MP4 file, or a folder of PNG files."""
@@ -81,6 +82,61 @@ def side_view_vertices(vertices: np.ndarray, size: tuple[int, int]) -> np.ndarra
     return turned * scale + np.array([size[1] / 2.0, centre[1], 0.0])
 
 
+SCENE_FOCAL = 1.0
+"""`scene_vertices`' nominal focal length, in units of the image's longer side (a 53-degree field of
+view across it, about a phone's or a compact camera's): weak-perspective fits know each person's
+scale, not the camera's focal length, so the side view's depth gaps scale with this choice; their
+order (a larger person in the image is nearer) does not."""
+
+
+def scene_vertices(vertices: Sequence[np.ndarray], pixels_per_metre: Sequence[float],
+                   size: tuple[int, int]) -> list[np.ndarray]:
+    """Each person's image-frame vertices placed in one camera frame, metres, at the depth its scale
+    gives: a person drawn at `k` image pixels per metre stands at `Z = f / k` (`f` = `SCENE_FOCAL`
+    times the image's longer side), each vertex at `((x - cx) / k, (y - cy) / k, Z + z / k)` with
+    `(cx, cy)` the image centre (weak perspective about each person's own depth).
+
+    Args:
+        vertices: per person (V, 3) image-frame positions (x right, y down, pixels; z depth in
+            pixels at the person's own scale).
+        pixels_per_metre: per person, its image pixels per metre (`camera.image_pixels_per_metre`), > 0.
+        size: (H, W) of the image.
+    Returns:
+        Per person (V, 3) float64 camera-frame positions (x right, y down, z away), metres.
+    """
+    if len(vertices) != len(pixels_per_metre):
+        raise ValueError(f"{len(vertices)} meshes but {len(pixels_per_metre)} scales")
+    focal = SCENE_FOCAL * max(size)
+    origin = np.array([size[1] / 2.0, size[0] / 2.0, -focal])
+    placed = []
+    for v, k in zip(vertices, pixels_per_metre):
+        if not (np.isfinite(k) and k > 0):
+            raise ValueError(f"pixels per metre must be positive and finite, got {k}")
+        placed.append((np.asarray(v, np.float64) - origin) / float(k))
+    return placed
+
+
+def scene_side_view_vertices(points: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Camera-frame points (`scene_vertices`, metres) seen from the right for the side panel: depth
+    along the panel's x (farther = to the right), height down its y, all of the scene fitted into the
+    panel (one orthographic scale, `SIDE_VIEW_MARGIN` free on each side) and centred in it.
+
+    Args:
+        points: (V, 3) camera-frame positions, metres, V >= 1.
+        size: (H, W) of the panel, pixels.
+    Returns:
+        (V, 3) float64 positions in the panel's image frame (z: depth from the viewer, pixels).
+    """
+    centre = (points.min(axis=0) + points.max(axis=0)) / 2.0
+    rel = points - centre
+    turned = np.stack([rel[:, 2], rel[:, 1], -rel[:, 0]], axis=1)  # a proper rotation about y
+    extent = np.ptp(turned[:, :2], axis=0)
+    room = np.array([size[1], size[0]], np.float64) * (1.0 - 2.0 * SIDE_VIEW_MARGIN)
+    scale = float(np.min(np.where(extent > 0, room / np.maximum(extent, 1e-12), np.inf)))
+    scale = scale if np.isfinite(scale) else 1.0
+    return turned * scale + np.array([size[1] / 2.0, size[0] / 2.0, 0.0])
+
+
 def overlay_frame(
     image_bgr: np.ndarray,
     meshes: Sequence[Mesh],
@@ -89,6 +145,7 @@ def overlay_frame(
     color: Sequence[float] = DEFAULT_COLOR,
     keypoints: Sequence[tuple[np.ndarray, np.ndarray]] = (),
     keypoint_set: KeypointSet | None = None,
+    pixels_per_metre: Sequence[float] | None = None,
 ) -> np.ndarray:
     """Every person's mesh drawn over a frame, and optionally a side view panel to its right.
 
@@ -105,6 +162,9 @@ def overlay_frame(
             frame's pixels, drawn over the meshes on the frame (not on the side view) by
             `draw_keypoints`; needs `keypoint_set`. Empty: none drawn.
         keypoint_set: the detector's keypoint set of `keypoints`.
+        pixels_per_metre: per mesh, its image pixels per metre: the side view then shows the people
+            at the depths their scales give (`scene_vertices`, `scene_side_view_vertices`); None:
+            every mesh at its own depth, turned about their common centroid (`side_view_vertices`).
     Returns:
         (H, W, 3) uint8, or (H, 2 W, 3) with the side view.
     """
@@ -119,7 +179,10 @@ def overlay_frame(
     else:
         vertices, faces = _combine(meshes)
         out = render_mesh(vertices, faces, image=image, alpha=alpha, color=color)
-        if side_view:
+        if side_view and pixels_per_metre is not None:
+            scene = np.concatenate(scene_vertices([m[0] for m in meshes], pixels_per_metre, size))
+            panel = render_mesh(scene_side_view_vertices(scene, size), faces, image=panel, color=color)
+        elif side_view:
             panel = render_mesh(side_view_vertices(vertices, size), faces, image=panel, color=color)
     if len(keypoints) and keypoint_set is None:
         raise ValueError("drawing keypoints needs their keypoint_set")
