@@ -9,9 +9,6 @@ positions and owners were read by eye from the search's drawn overlay.
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
-import tarfile
 
 import numpy as np
 import pytest
@@ -20,9 +17,6 @@ from fmocap_jax.errors import FmocapError
 from fmocap_jax.pipeline import hand_search as hs
 
 pytestmark = pytest.mark.filterwarnings("ignore:SymbolDatabase.GetPrototype:UserWarning")
-
-INSIGHTFACE = "insightface==0.7.3"
-"""A public source package that bundles t1.jpg (insightface/data/images/t1.jpg)."""
 
 
 # --- arrays ---------------------------------------------------------------------------------------
@@ -232,27 +226,7 @@ def test_bad_inputs_are_one_line_errors():
 # --- the real models on photos --------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def t1_photo(tmp_path_factory) -> np.ndarray:
-    """t1.jpg (BGR) from the insightface 0.7.3 source package, downloaded once (`pip download`, read
-    with tarfile, never installed); skips where the registry cannot be reached."""
-    cv2 = pytest.importorskip("cv2")
-    folder = tmp_path_factory.mktemp("insightface")
-    try:
-        done = subprocess.run([sys.executable, "-m", "pip", "download", "--no-deps", "--quiet", INSIGHTFACE,
-                               "-d", str(folder)], capture_output=True, text=True, timeout=300)
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        pytest.skip(f"pip download {INSIGHTFACE} failed: {exc}")
-    packages = sorted(folder.glob("insightface-*"))
-    if done.returncode != 0 or not packages:
-        pytest.skip(f"pip download {INSIGHTFACE} failed: {(done.stderr or done.stdout).strip()[-300:]}")
-    with tarfile.open(packages[0]) as package:
-        member = next(m for m in package.getmembers() if m.name.endswith("insightface/data/images/t1.jpg"))
-        data = package.extractfile(member).read()
-    return cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-
-
-@pytest.fixture(scope="module")
-def searched(t1_photo, ultralytics_photos):
+def searched(insightface_t1, ultralytics_photos):
     """Per photo: (the MediaPipe detector's detections, HandSearch's per-person hands, counts)."""
     pytest.importorskip("mediapipe")
     from fmocap_jax.pipeline.mediapipe_detector import MediaPipeDetector
@@ -263,7 +237,7 @@ def searched(t1_photo, ultralytics_photos):
     results = {}
     try:
         with MediaPipeDetector() as detector:
-            for name, image in dict(ultralytics_photos, t1=t1_photo).items():
+            for name, image in dict(ultralytics_photos, t1=insightface_t1).items():
                 detections = detector(image)
                 rgb = np.ascontiguousarray(image[:, :, ::-1])
                 with quiet_native_stderr():
