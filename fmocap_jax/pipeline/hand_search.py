@@ -53,7 +53,7 @@ from typing import NamedTuple
 import numpy as np
 
 from ..errors import FmocapError
-from .mediapipe_graphs import MediaPipeGraphs, Roi
+from .mediapipe_graphs import NUM_HAND_LANDMARKS, NUM_POSE_LANDMARKS, MediaPipeGraphs, Roi
 
 __all__ = [
     "FoundHand",
@@ -76,8 +76,6 @@ __all__ = [
     "square_crop",
 ]
 
-NUM_HAND_LANDMARKS = 21
-NUM_POSE_LANDMARKS = 33
 HAND_WRIST, HAND_MIDDLE_KNUCKLE = 0, 9
 """Hand landmark indices (MediaPipe's 21-point order) of the wrist and the middle finger's knuckle."""
 PALM_WRIST, PALM_MIDDLE_KNUCKLE = 0, 2

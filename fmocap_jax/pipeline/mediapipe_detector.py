@@ -129,30 +129,27 @@ from ..body.skeleton import HAND_ORDER
 from ..integration.keypoints import MEDIAPIPE_HOLISTIC
 from .detection import Detection, WorldLandmarks, detection_from_keypoints
 from . import hand_search
-from .mediapipe_graphs import MediaPipeGraphs, Roi, as_bgr_uint8, is_native_noise, quiet_native_stderr
+from .mediapipe_graphs import (NUM_HAND_LANDMARKS, NUM_POSE_LANDMARKS, MediaPipeGraphs, Roi, as_bgr_uint8, is_native_noise,
+                               quiet_native_stderr)
 from .person_search import (FACE_BODIES, FACE_MIN_SCORE, FACE_POINTS, FACE_TO_RADIUS, MASK_SAMPLE, MASK_THRESHOLD,
                             FaceBox, body_roi_from_face, face_agrees, in_box, mask_support, match_faces, merge_faces)
 
 __all__ = [
     "DEFAULT_DETECTION_CONFIDENCE",
+    "HAND_COUNTS",
     "IMAGE_MARGIN",
-    "MAX_WRIST_GAP",
     "MIN_CONFIDENT_LANDMARKS",
     "MIN_VISIBILITY",
     "MediaPipeDetector",
     "as_bgr_uint8",
-    "assign_hands",
     "holistic_keypoints",
     "is_native_noise",
     "pose_confidences",
     "roi_from_points",
     "search_windows",
     "seen_landmarks",
-    "unmirrored_side",
 ]
 
-NUM_POSE_LANDMARKS = 33
-NUM_HAND_LANDMARKS = 21
 POSE_WRISTS = (15, 16)
 """Pose landmark indices of the left and right wrist."""
 DEFAULT_DETECTION_CONFIDENCE = 0.3
@@ -414,7 +411,7 @@ class MediaPipeDetector:
         (one person, 640 x 480, the search ~0.3 s).
       min_hand_confidence: the hand landmark model's presence threshold, 0..1.
     Attributes:
-      hands_dropped: hands found in people's regions but given to nobody (`assign_hands`), so far.
+      hands_dropped: hands found but given to nobody (`hand_search.HandSearch.find`'s unassigned), so far.
       people_rejected: people found with fewer than `MIN_CONFIDENT_LANDMARKS` seen pose
         landmarks, not returned, so far.
     Raises:

@@ -43,12 +43,19 @@ from .progress import block_interrupts_in_this_thread
 __all__ = [
     "GRAPHS",
     "MediaPipeGraphs",
+    "NUM_HAND_LANDMARKS",
+    "NUM_POSE_LANDMARKS",
     "Roi",
     "as_bgr_uint8",
     "is_native_noise",
     "one_node_graph",
     "quiet_native_stderr",
 ]
+
+NUM_POSE_LANDMARKS = 33
+"""Landmarks the pose landmark model outputs per person."""
+NUM_HAND_LANDMARKS = 21
+"""Landmarks the hand landmark model outputs per hand."""
 
 _NATIVE_NOISE = re.compile(
     rb"[IW]\d{4} [\d:.]+ +\d+ [^\]\s]+:\d+\] "  # absl / glog INFO and WARNING lines
